@@ -31,6 +31,7 @@ equations hold in the accelerating, non-rotating geocentric frame.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -51,6 +52,10 @@ __all__ = ["Dynamics", "PLANETS"]
 PLANETS = ("mercury", "venus", "mars", "jupiter", "saturn", "uranus", "neptune")
 
 Params = dict
+
+
+#: Gap [s] between an arc's end and its first padding batch (see `Dynamics.lumio`).
+_PAD_GAP = 1.0
 
 
 class Dynamics(eqx.Module):
@@ -79,8 +84,10 @@ class Dynamics(eqx.Module):
     earth_orientation: EarthOrientation | None
     moon_field: GravityField | None
     spacecraft: SpacecraftSurfaces | None
-    # A tuple (hashable, static): the edges fix the batch structure and the solver's jump times.
-    stochastic_edges: tuple[float, ...] | None = eqx.field(static=True)
+    # An array leaf, not a static field: arcs with the same number of batches share one compiled
+    # propagation (the study pads every arc to one batch count); the edges are the solver's jump
+    # times.
+    stochastic_edges: Float[Array, " n+1"] | None
 
     def __init__(
         self,
@@ -100,11 +107,14 @@ class Dynamics(eqx.Module):
         self.earth_orientation = earth_orientation
         self.moon_field = moon_field
         self.spacecraft = spacecraft
-        self.stochastic_edges = (
-            None
-            if stochastic_edges is None
-            else tuple(float(e) for e in np.asarray(stochastic_edges, dtype=np.float64).ravel())
-        )
+        if stochastic_edges is None:
+            self.stochastic_edges = None
+        elif isinstance(stochastic_edges, jax.core.Tracer):
+            self.stochastic_edges = jnp.ravel(stochastic_edges)
+        else:
+            self.stochastic_edges = jnp.asarray(
+                np.asarray(stochastic_edges, dtype=np.float64).ravel()
+            )
 
     def __check_init__(self):
         unknown = [b for b in self.third_bodies if b not in constants.GM or b == "earth"]
@@ -128,7 +138,9 @@ class Dynamics(eqx.Module):
             raise ValueError(f"earth_field must be in the 'itrs' frame, got {self.earth_field.frame!r}")
         if self.moon_field is not None and self.moon_field.frame != "moon_pa":
             raise ValueError(f"moon_field must be in the 'moon_pa' frame, got {self.moon_field.frame!r}")
-        if self.stochastic_edges is not None:
+        if self.stochastic_edges is not None and not isinstance(
+            self.stochastic_edges, jax.core.Tracer
+        ):
             e = np.asarray(self.stochastic_edges)
             if e.size < 2 or not np.all(np.diff(e) > 0):
                 raise ValueError(
@@ -150,6 +162,7 @@ class Dynamics(eqx.Module):
         srp: bool = True,
         spacecraft: SpacecraftSurfaces = LUMIO_SPACECRAFT,
         batch_length: float = 8 * 3600.0,
+        n_batches: int | None = None,
         earth_orientation: EarthOrientation | None = None,
         relativity: bool = True,
     ) -> Dynamics:
@@ -160,6 +173,10 @@ class Dynamics(eqx.Module):
         - `ephemeris`: defaults to `Ephemeris.default()` (DE421 over the LUMIO period).
         - `t0`, `t1`: the arc [TDB s]; when both are given, stochastic batches of `batch_length`
           seconds cover it (else no stochastic accelerations).
+        - `n_batches`: pad to exactly this many batches of `batch_length` from `t0` (the ones
+          after `t1` have no effect on the arc): arcs of different lengths then share one
+          compiled propagation. Default: just enough to cover the arc (the last one shorter).
+          The real batches are the unpadded ones; the padding starts 1 s after `t1`.
         - `degree_earth`, `degree_moon`: spherical-harmonic degree and order (0 turns a field off).
         - `srp`, `spacecraft`: SRP on/off and the plate model (paper's Table 2 by default).
         - `earth_orientation`: ITRS↔GCRS tables (built over the ephemeris window if needed).
@@ -179,6 +196,19 @@ class Dynamics(eqx.Module):
         edges = None
         if t0 is not None and t1 is not None:
             edges = batch_edges(t0, t1, batch_length)
+            if n_batches is not None:
+                need = edges.size - 1
+                if int(n_batches) != n_batches or n_batches < need:
+                    raise ValueError(
+                        f"n_batches={n_batches} cannot cover the arc: it needs at least {need} "
+                        f"batches of {batch_length:g} s; pass a larger integer or None"
+                    )
+                # Padding batches start 1 s after the arc's end: the vector field at t1 itself
+                # (the end point of the last step, which the dense output uses) must still see
+                # the arc's last batch, as it does unpadded (clamped), or the forward-mode
+                # derivatives of the last step's interpolant lose that batch's contribution.
+                extra = float(t1) + _PAD_GAP + batch_length * np.arange(int(n_batches) - need + 1)
+                edges = np.concatenate([edges[:-1], extra])
         return cls(
             eph,
             relativity=relativity,
@@ -197,7 +227,7 @@ class Dynamics(eqx.Module):
         if self.spacecraft is not None:
             p["srp_scale"] = jnp.asarray(1.0)
         if self.stochastic_edges is not None:
-            p["stochastic"] = jnp.zeros((len(self.stochastic_edges) - 1, 3))
+            p["stochastic"] = jnp.zeros((self.stochastic_edges.shape[0] - 1, 3))
         if self.earth_field is not None:
             p["earth_C"], p["earth_S"] = self.earth_field.C, self.earth_field.S
         if self.moon_field is not None:
@@ -205,9 +235,9 @@ class Dynamics(eqx.Module):
         return p
 
     @property
-    def jump_ts(self) -> np.ndarray | None:
+    def jump_ts(self) -> Float[Array, " n+1"] | None:
         """Epochs where the vector field jumps (stochastic batch edges), for the step controller."""
-        return None if self.stochastic_edges is None else np.asarray(self.stochastic_edges)
+        return self.stochastic_edges
 
     # -- the vector field ------------------------------------------------------------------------
 
@@ -256,7 +286,7 @@ class Dynamics(eqx.Module):
                 )
             if self.stochastic_edges is not None:
                 out["stochastic"] = stochastic_acceleration(
-                    t, np.asarray(self.stochastic_edges), params["stochastic"], att
+                    t, self.stochastic_edges, params["stochastic"], att
                 )
         return out
 

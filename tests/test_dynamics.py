@@ -157,3 +157,30 @@ def test_errors(eph, y0_eml2):
         Dynamics(eph, stochastic_edges=[T0, T0])
     with pytest.raises(ValueError, match="cannot differentiate"):
         state_jacobian(dyn, y0_eml2, T0, T0 + DAY, jnp.array([T0]), dyn.default_params(), wrt=["srp"])
+
+
+def test_padded_batches(eph, y0_eml2):
+    # Padding to more batches (so arcs of different lengths share a compilation) keeps the real
+    # batches and the arc's Jacobian: checked on an arc of exactly 9 batches, where the padding
+    # would otherwise begin at t1 itself, against central differences of the padded model.
+    from lumiojax.forces.stochastic import batch_edges
+
+    t1 = T0 + 3 * DAY
+    with pytest.raises(ValueError, match="n_batches=5 cannot cover the arc"):
+        Dynamics.lumio(eph, t0=T0, t1=t1, degree_earth=0, degree_moon=0, n_batches=5)
+    dyn = Dynamics.lumio(eph, t0=T0, t1=t1, degree_earth=0, degree_moon=0, n_batches=13)
+    e = np.asarray(dyn.stochastic_edges)
+    np.testing.assert_array_equal(e[:9], batch_edges(T0, t1)[:-1])
+    assert e.size == 14 and e[9] == t1 + 1.0
+    tq = jnp.asarray([t1 - 2 * 3600.0, t1 - 600.0, t1])
+    base = dyn.default_params()
+
+    def f(a):
+        p = {**base, "stochastic": base["stochastic"].at[8, 0].set(a)}
+        return propagate(dyn, y0_eml2, jnp.asarray(T0), jnp.asarray(t1), p).states(tq)[:, 0]
+
+    ad = np.asarray(jax.jit(jax.jacfwd(f))(0.0))
+    fj = jax.jit(f)
+    fd = (np.asarray(fj(1e-9)) - np.asarray(fj(-1e-9))) / 2e-9
+    print(f"padded batch partials vs central differences: {np.abs(ad / fd - 1).max():.1e}")
+    np.testing.assert_allclose(ad, fd, rtol=1e-6)

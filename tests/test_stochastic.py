@@ -133,7 +133,19 @@ def test_acceleration_errors(batches):
         st.stochastic_acceleration(T0, e, np.zeros((8, 3)), np.eye(3)[None])
     with pytest.raises(ValueError, match="t must be a scalar epoch.*vmap"):
         st.stochastic_acceleration(np.array([T0, T0]), e, np.zeros((8, 3)), R_TEST)
-    with pytest.raises(ValueError, match="batch edges must be static"):
-        jax.jit(lambda ed: st.stochastic_acceleration(T0, ed, jnp.zeros((8, 3)), R_TEST))(e)
+    with pytest.raises(ValueError, match="1-D array of >= 2 epochs"):
+        jax.jit(lambda ed: st.stochastic_acceleration(T0, ed, jnp.zeros((8, 3)), R_TEST))(e[None])
+
+
+def test_traced_edges_equal_static(batches):
+    # Edges passed through jit (so arcs share a compilation) pick the same batch as static ones,
+    # at every edge and between them.
+    e = batches.edges
+    acc = jnp.asarray(np.arange(24.0).reshape(8, 3))
+    f = jax.jit(jax.vmap(lambda t, ed: st.stochastic_acceleration(t, ed, acc, R_TEST),
+                         in_axes=(0, None)))
+    ts = np.concatenate([e, 0.5 * (e[1:] + e[:-1]), [e[0] - 10.0, e[-1] + 10.0]])
+    want = np.stack([np.asarray(st.stochastic_acceleration(t, e, acc, R_TEST)) for t in ts])
+    np.testing.assert_array_equal(np.asarray(f(jnp.asarray(ts), jnp.asarray(e))), want)
     with pytest.raises(ValueError, match="strictly increasing"):
         st.stochastic_acceleration(T0, e[::-1], np.zeros((8, 3)), R_TEST)

@@ -70,13 +70,7 @@ def batch_edges(t0: float, t1: float, length: float = BATCH_LENGTH) -> np.ndarra
 
 
 def _check_edges(edges) -> np.ndarray:
-    try:
-        e = np.asarray(edges, dtype=float)
-    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError) as err:
-        raise ValueError(
-            "batch edges must be static (a numpy array fixed at set-up), not a traced value; "
-            "close over them instead of passing them through jit/vmap"
-        ) from err
+    e = np.asarray(edges, dtype=float)
     if e.ndim != 1 or e.size < 2:
         raise ValueError(f"batch edges must be a 1-D array of >= 2 epochs, got shape {e.shape}")
     if not np.all(np.isfinite(e)):
@@ -102,7 +96,8 @@ def stochastic_acceleration(
     **Arguments:**
 
     - `t`: epoch [TDB s past J2000] (may be traced).
-    - `edges`: the `n + 1` batch edges [TDB s], static numpy array (`batch_edges`).
+    - `edges`: the `n + 1` batch edges [TDB s] (`batch_edges`): a numpy array (validated) or a
+      traced array (only its shape is checked).
     - `accels`: (n, 3) body-axes accelerations [km/s²], one row per batch.
     - `R_body_to_icrf`: (3, 3) body → ICRF rotation at `t`.
 
@@ -110,8 +105,15 @@ def stochastic_acceleration(
 
     The acceleration [km/s²], ICRF.
     """
-    e = _check_edges(edges)
-    nb = e.size - 1
+    if isinstance(edges, jax.core.Tracer):
+        # Traced edges (an arc's batches passed through jit, so arcs share one compilation): the
+        # values are checked where they were made (`Dynamics`, `batch_edges`); the shape here.
+        if edges.ndim != 1 or edges.shape[0] < 2:
+            raise ValueError(f"batch edges must be a 1-D array of >= 2 epochs, got shape {edges.shape}")
+        e = jnp.asarray(edges, dtype=float)
+    else:
+        e = jnp.asarray(_check_edges(edges))
+    nb = e.shape[0] - 1
     accels = jnp.asarray(accels, dtype=float)
     if accels.shape != (nb, 3):
         raise ValueError(
@@ -126,7 +128,7 @@ def stochastic_acceleration(
     t = jnp.asarray(t, dtype=float)
     if t.shape != ():
         raise ValueError(f"t must be a scalar epoch, got shape {t.shape}; use jax.vmap")
-    k = jnp.clip(jnp.searchsorted(jnp.asarray(e), t, side="right") - 1, 0, nb - 1)
+    k = jnp.clip(jnp.searchsorted(e, t, side="right") - 1, 0, nb - 1)
     return R @ accels[k]
 
 
