@@ -12,6 +12,7 @@ deselects because generating 18 months takes far longer than CI allows on 2 core
 ``pytest -m full_reference tests/test_reference.py`` runs it.
 """
 
+import json
 from pathlib import Path
 
 import jax
@@ -265,13 +266,7 @@ def test_error_paths(short_ref, tmp_path):
         ReferenceTrajectory.load(tmp_path / "bad.npz")
 
 
-@pytest.mark.full_reference
-def test_full_period_reference():
-    import time
-
-    tic = time.perf_counter()
-    ref = reference_trajectory(progress=False)
-    elapsed = time.perf_counter() - tic
+def _check_full_period(ref, elapsed):
     md = ref.metadata
     dr, dv = _check_continuity(ref, ref.dynamics())
     dist, _, _ = _l2_distance(np.asarray(ref.epochs), np.asarray(ref.states))
@@ -289,3 +284,34 @@ def test_full_period_reference():
     _check_cycles(ref)
     # ~one cycle per synodic month over 18 months, plus short pieces cut off by dips.
     assert 17 <= len(ref.cycles) <= 26
+
+
+@pytest.mark.slow
+def test_packaged_reference(tmp_path, monkeypatch):
+    # The shipped default product: found without generating anything, for the default
+    # configuration only, and still continuous in *today's* force model (every patch
+    # re-propagated), a quasi-halo over the whole period, with the science-cycle rule holding.
+    import time
+
+    def no_generate(cfg, progress=True):
+        raise AssertionError("the packaged reference should have been used")
+
+    monkeypatch.setattr(refmod, "generate_reference", no_generate)
+    tic = time.perf_counter()
+    ref = reference_trajectory(cache_dir=tmp_path, progress=False)
+    elapsed = time.perf_counter() - tic
+    assert elapsed < 5.0
+    assert ref.config == json.loads(json.dumps(refmod._full_config(None), sort_keys=True))
+    _check_full_period(ref, elapsed)
+    # Any other configuration does not take it.
+    with pytest.raises(AssertionError, match="packaged reference"):
+        reference_trajectory({"min_gap_days": 1.0}, cache_dir=tmp_path, progress=False)
+
+
+@pytest.mark.full_reference
+def test_full_period_reference(tmp_path):
+    import time
+
+    tic = time.perf_counter()
+    ref = reference_trajectory(cache_dir=tmp_path, refresh=True, progress=False)
+    _check_full_period(ref, time.perf_counter() - tic)
