@@ -33,6 +33,7 @@ import numpy as np
 import optimistix as optx
 
 from .._types import Array, ArrayLike, Float
+from ..parallel import sharded_map
 from .batch import whiten
 
 __all__ = [
@@ -157,6 +158,7 @@ def monte_carlo(
     *,
     solver: optx.AbstractLeastSquaresSolver | None = None,
     max_steps: int = 32,
+    shard: bool = True,
 ) -> MonteCarloResult:
     r"""Monte Carlo of the nonlinear batch estimator over `n_seeds` vmapped seeds.
 
@@ -166,6 +168,8 @@ def monte_carlo(
     - `p_true`: (n,) the truth; `sigma_obs`: (m,) noise sigmas; `apriori_sigma`: (n,).
     - `n_seeds`: number of runs; `key`: a `jax.random` key.
     - `solver`, `max_steps`: as `estimate`.
+    - `shard`: split the seeds over every visible device (`lumiojax.parallel.sharded_map`);
+      the result does not depend on the device count.
 
     **Returns:**
 
@@ -192,7 +196,7 @@ def monte_carlo(
         return p_hat, e, P, nees, sol.stats["num_steps"], sol.result
 
     keys = jr.split(key, int(n_seeds))
-    p_hat, e, P, nees, steps, result = jax.jit(jax.vmap(one))(keys)
+    p_hat, e, P, nees, steps, result = sharded_map(jax.jit(jax.vmap(one)), keys, shard=shard)
     return MonteCarloResult(p_hat, e, P, nees, steps, result)
 
 
