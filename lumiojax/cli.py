@@ -101,7 +101,8 @@ def _study(args) -> int:
     print("average ratios occ/rad  R {:.2f}  T {:.2f}  N {:.2f}   (paper: {:.2f} {:.2f} {:.2f})"
           .format(a["R_ratio"], a["T_ratio"], a["N_ratio"], paper["R"], paper["T"], paper["N"]))
     print(f"results in {args.out}: cycles.csv, cycles.md, sensitivity_noise.csv, "
-          "sensitivity_shape.csv, summary.json, PNG figures")
+          "sensitivity_shape.csv, sensitivity_variants.csv, comparison.md (vs the paper), "
+          "summary.json, PNG figures")
     return 0
 
 
@@ -124,8 +125,13 @@ def main(argv=None) -> int:
         help="reproduce the paper: per-cycle RTN uncertainty, radiometric-only vs "
         "+occultations, timing-noise and Moon-shape sweeps (quick setting by default)",
         description="Runs the covariance analysis of AAS 25-744 on lumiojax's LUMIO reference "
-        "orbit. The quick default analyses three science cycles (richest, poorest and median in "
-        "occultations); --full analyses all. Results go to --out as CSV, Markdown, JSON, PNG.",
+        "orbit (shipped with the package: 22 science cycles, 2027-09 .. 2029-03). Every cycle "
+        "is planned (tracking passes, occultations of V < 6 stars); the quick default then "
+        "analyses three (richest, poorest and median in occultations, ~5 min on 2 cores), "
+        "--full all 22 (~10 min). Results go to --out: cycles.csv/.md (the paper's per-cycle "
+        "table), sensitivity_noise/shape.csv (Tables 4 and 5), sensitivity_variants.csv (both "
+        "Moon-shape models x both star sigmas), comparison.md (side by side with the paper), "
+        "summary.json (every number, configuration, provenance) and PNG figures.",
     )
     q.add_argument("--full", action="store_true", help="analyse every science cycle")
     q.add_argument("--cycles", type=int, nargs="+", help="analyse these cycle numbers")

@@ -27,13 +27,16 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
+from jaxtyping import Array
 
 from . import constants
 from .dynamics import Dynamics
+from .forces.stochastic import batch_edges
 from .estimation.batch import batch_covariance, limb_timing_sigma
 from .estimation.mapping import (
     arc_average,
@@ -48,13 +51,14 @@ from .measurements import doppler_2way, range_2way
 from .measurements.range import default_params as radiometric_params
 from .measurements.range import noise_sigmas
 from .occultation import Star, find_events, occultation_time
+from .parallel import sharded_map
 from .propagation import flatten_names, propagate
 from .stars import T_HIPPARCOS, star_direction
-from .stations import DOPPLER, ESTRACK, RANGE, build_schedule
+from .stations import DEFAULT_PASSES, DOPPLER, ESTRACK, RANGE, build_schedule
 from .visibility import REASONS, VisibilityRules, event_visibility, summarise
 
-__all__ = ["StudyConfig", "ArcPlan", "ArcJacobians", "plan_arc", "arc_jacobians", "analyse_arc",
-           "sweep_arc"]
+__all__ = ["StudyConfig", "ArcPlan", "ArcJacobians", "ArcPadding", "plan_arc", "arc_jacobians", "analyse_arc",
+           "sweep_arc", "ArcSensitivity", "with_parameters"]
 
 OCCULTATION = 2  #: row kind of an occultation time (after stations.RANGE = 0, DOPPLER = 1)
 
@@ -117,7 +121,8 @@ class ArcPlan:
 
 
 def plan_arc(number, t0, t1, y0, *, eph, eo, catalog, config=StudyConfig(),
-             rules: VisibilityRules | None = None) -> ArcPlan:
+             rules: VisibilityRules | None = None, n_batches: int | None = None,
+             passes=DEFAULT_PASSES) -> ArcPlan:
     """Propagate the reference through one arc and fix its radiometric and occultation plan.
 
     **Arguments:**
@@ -127,6 +132,10 @@ def plan_arc(number, t0, t1, y0, *, eph, eo, catalog, config=StudyConfig(),
     - `eph`, `eo`: `Ephemeris` and `EarthOrientation` covering the arc.
     - `catalog`: the star `Catalog` (V < `config.vmax`).
     - `config`: `StudyConfig`; `rules`: camera rules (default: the paper's, with `config.vmax`).
+    - `passes`: the tracking passes, ``(position in [0, 1], length [s], label)`` each (default
+      the paper's 3/2/3 h, `stations.DEFAULT_PASSES`; see `stations.build_schedule`).
+    - `n_batches`: pad the 8-h stochastic batches to this count (see `Dynamics.lumio`), so arcs
+      of different lengths share one compiled propagation and Jacobian; default: just enough.
 
     **Returns:**
 
@@ -135,10 +144,11 @@ def plan_arc(number, t0, t1, y0, *, eph, eo, catalog, config=StudyConfig(),
     t0, t1 = float(t0), float(t1)
     rules = VisibilityRules(vmax=config.vmax) if rules is None else rules
     dyn = Dynamics.lumio(eph, t0=t0, t1=t1, degree_earth=config.degree_earth,
-                         degree_moon=config.degree_moon, earth_orientation=eo)
+                         degree_moon=config.degree_moon, earth_orientation=eo,
+                         n_batches=n_batches)
     y0 = jnp.asarray(y0, dtype=float)
-    traj = jax.jit(lambda y: propagate(dyn, y, t0, t1, rtol=config.rtol, atol=config.atol))(y0)
-    schedule = build_schedule(traj.state, t0, t1, eo)
+    traj = _propagate_arc(dyn, y0, jnp.asarray(t0), jnp.asarray(t1), config.rtol, config.atol)
+    schedule = build_schedule(traj.state, t0, t1, eo, passes=passes)
     ev = find_events(traj, catalog, eph, t0, t1).to_numpy()
     if ev["t"].size:
         vis = _visibility(traj, eph, catalog, ev, rules)
@@ -154,9 +164,16 @@ def plan_arc(number, t0, t1, y0, *, eph, eo, catalog, config=StudyConfig(),
                    {k: int(v) for k, v in counts.items()})
 
 
-def _visibility(traj, eph, catalog, ev, rules):
-    stars = catalog.select(np.asarray(ev["star"]))
+# Module-level compiled stages: every argument that changes from arc to arc is an array (epochs
+# included), so arcs with equal padded shapes reuse one compilation instead of paying ~1 min of
+# XLA compile each.
+@eqx.filter_jit
+def _propagate_arc(dyn, y0, t0, t1, rtol, atol):
+    return propagate(dyn, y0, t0, t1, rtol=rtol, atol=atol)
 
+
+@eqx.filter_jit
+def _visibility_stage(traj, eph, stars, ts, rules):
     def one(t, ra, dec, plx, pmr, pmd, v):
         e = eph.state("earth", t)
         x = traj.state(t)
@@ -165,9 +182,26 @@ def _visibility(traj, eph, catalog, ev, rules):
         return event_visibility(r_sc, v_sc, eph.position("moon", t), eph.position("sun", t), e[:3],
                                 u, v, rules)
 
-    f = jax.jit(jax.vmap(one))
-    return f(jnp.asarray(ev["t"]), stars.ra, stars.dec, stars.parallax, stars.pm_ra,
-             stars.pm_dec, stars.v)
+    return jax.vmap(one)(ts, stars.ra, stars.dec, stars.parallax, stars.pm_ra, stars.pm_dec,
+                         stars.v)
+
+
+def _visibility(traj, eph, catalog, ev, rules):
+    # Padded to a power of two (repeating the first event) so arcs share the compilation.
+    n = int(ev["t"].size)
+    rows = _pad_index(n, _pow2(n))
+    stars = catalog.select(np.asarray(ev["star"])[rows])
+    out = _visibility_stage(traj, eph, stars, jnp.asarray(np.asarray(ev["t"])[rows]), rules)
+    return jax.tree.map(lambda a: np.asarray(a)[:n], out)
+
+
+def _pow2(n: int) -> int:
+    return 1 << max(0, int(n) - 1).bit_length()
+
+
+def _pad_index(n: int, size: int) -> np.ndarray:
+    """Indices 0..n-1 then index 0 repeated up to `size` (padding rows copy a real one)."""
+    return np.concatenate([np.arange(n), np.zeros(size - n, dtype=int)]).astype(int)
 
 
 @dataclasses.dataclass
@@ -176,9 +210,10 @@ class ArcJacobians:
 
     **Fields:** `H` (m, n) Jacobian of the stacked observables, `names` (n,) column names
     (the `estimation.parameters` scheme), `sigma_obs` (m,) noise [km, km/s, s], `kind` (m,)
-    (RANGE, DOPPLER, OCCULTATION), `mask` (m,) real rows, `dEdt` (m,) [km/s] (occultation rows;
-    1 elsewhere), `phi` (grid, 6, p) with `phi_names`, `grid_ts`, `grid_states`, `hip` (stars
-    observed, in column order), `parameters` (the `ParameterSet`).
+    (RANGE, DOPPLER, OCCULTATION), `mask` (m,) real rows (padding rows are masked out), `dEdt`
+    (m,) [km/s] (occultation rows; 1 elsewhere), `phi` (grid, 6, p) with `phi_names`,
+    `grid_ts`, `grid_states`, `hip` (stars observed, in column order), `parameters` (the
+    `ParameterSet`).
     """
 
     H: np.ndarray
@@ -192,7 +227,41 @@ class ArcJacobians:
     grid_ts: np.ndarray
     grid_states: np.ndarray
     hip: np.ndarray
-    parameters: ParameterSet
+    parameters: ParameterSet | None
+    n_batches: int
+    stations: tuple
+    star_catalogue_sigma: np.ndarray | None
+
+
+@dataclasses.dataclass(frozen=True)
+class ArcPadding:
+    """Padded sizes shared by the arcs of a study, so that one compilation serves them all.
+
+    **Fields:** `n_tracking` (rows per radiometric observable: range rows = Doppler rows),
+    `n_events` (occultation rows), `n_grid` (mapping epochs). The stochastic batch count is
+    the plan's (`plan_arc(n_batches=…)`).
+    """
+
+    n_tracking: int
+    n_events: int
+    n_grid: int
+
+    @classmethod
+    def for_plans(cls, plans, config: StudyConfig = StudyConfig()) -> ArcPadding:
+        """The smallest padding holding every plan in `plans` (rounded up, so a few more arcs
+        fit the same shapes)."""
+        plans = list(plans)
+        n_tr = max(int(np.sum(np.asarray(p.schedule.kind)[np.asarray(p.schedule.mask)] == RANGE))
+                   for p in plans)
+        n_ev = max(int(p.events["t"].size) for p in plans)
+        n_grid = max(_grid(p.t0, p.t1, config.grid_step_s).size for p in plans)
+        up = lambda n, q: max(q, -(-n // q) * q)  # noqa: E731
+        return cls(up(n_tr, 64), up(n_ev, 32) if n_ev else 0, n_grid)
+
+
+def _grid(t0, t1, step):
+    grid = np.arange(t0, t1, step)
+    return np.append(grid, t1) if grid[-1] < t1 else grid
 
 
 def _measurement_names(flat: list[str], stations: tuple[str, ...]) -> list[str]:
@@ -210,16 +279,80 @@ def _measurement_names(flat: list[str], stations: tuple[str, ...]) -> list[str]:
     return out
 
 
-def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig()) -> ArcJacobians:
+def _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations):
+    """Stacked observables: range rows, Doppler rows, occultation times (all padded)."""
+    ctx = dict(spacecraft_state=traj, eph=eph, eo=eo, stations=stations)
+    # Range and Doppler rows are evaluated separately (a vmapped cond would run both).
+    rng = jax.vmap(lambda t, s: range_2way(pm, t, s, **ctx))(arc["t_range"], arc["s_range"])
+    dop = jax.vmap(lambda t, s: doppler_2way(pm, t, s, **ctx))(arc["t_doppler"], arc["s_doppler"])
+    if arc["lower"].shape[0] == 0:
+        return jnp.concatenate([rng, dop])
+    # Tangent-plane offsets: α* = Δα cos δ (east) and δ (north), as the estimation names.
+    ra = arc["ra"] + dra / jnp.cos(arc["dec"])
+    dec = arc["dec"] + ddec
+
+    def occ(a, d, plx, pmr, pmd, lo, hi):
+        return occultation_time(traj, eph, Star(a, d, plx, pmr, pmd), radius, lo, hi).t
+
+    times = jax.vmap(occ)(ra, dec, arc["parallax"], arc["pm_ra"], arc["pm_dec"], arc["lower"],
+                          arc["upper"])
+    return jnp.concatenate([rng, dop, times])
+
+
+def _with_primal(f):
+    def g(x):
+        out = f(x)
+        return out, out
+
+    return g
+
+
+@eqx.filter_jit
+def _dynamical_jacobian(dyn, free, t0, t1, grid, arc, eph, eo, stations, rtol, atol):
+    # Pass 1: everything the dynamics touches, differentiated through the propagation.
+    x, unravel = ravel_pytree(free)
+    base = dyn.default_params()
+    pm0 = radiometric_params(stations)
+    zeros = jnp.zeros(arc["lower"].shape[0])
+
+    def h(x):
+        y0, sub = unravel(x)
+        params = {**base, **sub, "gm": {**base["gm"], **sub["gm"]}}
+        traj = propagate(dyn, y0, t0, t1, params, rtol=rtol, atol=atol)
+        obs = _observables(traj, pm0, constants.R_MOON, zeros, zeros, arc, eph, eo, stations)
+        return obs, traj.states(grid)
+
+    (H, phi), (obs, states) = jax.jacfwd(_with_primal(h), has_aux=True)(x)
+    return H, phi, states
+
+
+@eqx.filter_jit
+def _measurement_jacobian(traj, free, arc, eph, eo, stations):
+    # Pass 2: measurement parameters on the fixed reference trajectory.
+    x, unravel = ravel_pytree(free)
+
+    def h(x):
+        pm, radius, dra, ddec = unravel(x)
+        return _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations)
+
+    return jax.jacfwd(h)(x)
+
+
+def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
+                  padding: ArcPadding | None = None) -> ArcJacobians:
     """The Jacobians of one arc's observables and of its state on the mapping grid.
 
     See the module docstring: two `jax.jacfwd` passes, dynamical parameters through the
-    propagation, measurement parameters on the fixed reference.
+    propagation, measurement parameters on the fixed reference. Rows, events and grid epochs are
+    padded to `padding` (masked rows; repeated epochs) so that every arc of a study runs the same
+    compiled program; stochastic batches after the arc's end (padding of `plan_arc`) are dropped
+    from the columns.
 
     **Arguments:**
 
     - `plan`: the `ArcPlan` from `plan_arc`.
     - `eph`, `eo`, `catalog`, `config`: as `plan_arc`.
+    - `padding`: the shared `ArcPadding` (default: this plan's own, `ArcPadding.for_plans`).
 
     **Returns:**
 
@@ -227,95 +360,87 @@ def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig()) -> A
     """
     dyn, t0, t1 = plan.dynamics, plan.t0, plan.t1
     sch, ev = plan.schedule, plan.events
+    pad = ArcPadding.for_plans([plan], config) if padding is None else padding
     st_names = tuple(sch.stations)
     stations = tuple(ESTRACK[n] for n in st_names)
-    grid = np.arange(t0, t1, config.grid_step_s)
-    grid = np.append(grid, t1) if grid[-1] < t1 else grid
-    tr = jnp.asarray(sch.t_receive)
-    si = jnp.asarray(sch.station)
-    ir = np.flatnonzero(np.asarray(sch.kind) == RANGE)
-    idp = np.flatnonzero(np.asarray(sch.kind) == DOPPLER)
-    stars = catalog.select(np.asarray(ev["star"], dtype=int)) if ev["t"].size else None
+    grid = _grid(t0, t1, config.grid_step_s)
+    n_grid = grid.size
+    if n_grid > pad.n_grid:
+        raise ValueError(f"arc {plan.number} needs {n_grid} grid epochs, padding has {pad.n_grid}")
+    grid_p = np.concatenate([grid, np.full(pad.n_grid - n_grid, grid[-1])])
+
+    kind_s, mask_s = np.asarray(sch.kind), np.asarray(sch.mask)
+    ir = np.flatnonzero((kind_s == RANGE) & mask_s)
+    idp = np.flatnonzero((kind_s == DOPPLER) & mask_s)
     n_ev = int(ev["t"].size)
-    lo, hi = jnp.asarray(ev["lower"]), jnp.asarray(ev["upper"])
+    if ir.size > pad.n_tracking or idp.size > pad.n_tracking or n_ev > pad.n_events:
+        raise ValueError(
+            f"arc {plan.number} ({ir.size} tracking samples, {n_ev} events) does not fit the "
+            f"padding {pad}; build it with ArcPadding.for_plans over all arcs"
+        )
+    rr, rd = _pad_index(ir.size, pad.n_tracking), _pad_index(idp.size, pad.n_tracking)
+    t_rx, s_rx = np.asarray(sch.t_receive), np.asarray(sch.station)
+    arc = {"t_range": jnp.asarray(t_rx[ir][rr]), "s_range": jnp.asarray(s_rx[ir][rr]),
+           "t_doppler": jnp.asarray(t_rx[idp][rd]), "s_doppler": jnp.asarray(s_rx[idp][rd])}
+    re = _pad_index(n_ev, pad.n_events) if n_ev else np.zeros(0, dtype=int)
+    if n_ev:
+        stars = catalog.select(np.asarray(ev["star"], dtype=int)[re])
+        arc.update(ra=stars.ra, dec=stars.dec, parallax=stars.parallax, pm_ra=stars.pm_ra,
+                   pm_dec=stars.pm_dec)
+    arc.update(lower=jnp.asarray(np.asarray(ev["lower"])[re]),
+               upper=jnp.asarray(np.asarray(ev["upper"])[re]))
+    m_ev = re.size
     p_meas0 = radiometric_params(stations)
     base = dyn.default_params()
-
-    def observables(traj, pm, radius, dra, ddec):
-        ctx = dict(spacecraft_state=traj, eph=eph, eo=eo, stations=stations)
-
-        # Range and Doppler rows are evaluated separately (a vmapped cond would run both).
-        rng = jax.vmap(lambda t, s: range_2way(pm, t, s, **ctx))(tr[ir], si[ir])
-        dop = jax.vmap(lambda t, s: doppler_2way(pm, t, s, **ctx))(tr[idp], si[idp])
-        rad = jnp.zeros(tr.shape[0]).at[ir].set(rng).at[idp].set(dop)
-        if n_ev == 0:
-            return rad
-        # Tangent-plane offsets: α* = Δα cos δ (east) and δ (north), as the estimation names.
-        ra = stars.ra + dra / jnp.cos(stars.dec)
-        dec = stars.dec + ddec
-
-        def occ(a, d, plx, pmr, pmd, l, h):
-            return occultation_time(traj, eph, Star(a, d, plx, pmr, pmd), radius, l, h).t
-
-        times = jax.vmap(occ)(ra, dec, stars.parallax, stars.pm_ra, stars.pm_dec, lo, hi)
-        return jnp.concatenate([rad, times])
 
     # -- pass 1: dynamical parameters through the propagation ------------------------------
     free_dyn = (jnp.asarray(plan.y0), {"gm": {"earth": base["gm"]["earth"],
                                                "moon": base["gm"]["moon"]},
                                         "srp_scale": base["srp_scale"],
                                         "stochastic": base["stochastic"]})
-    x_dyn, unravel_dyn = ravel_pytree(free_dyn)
-    zeros = jnp.zeros(n_ev)
-
-    def h_dyn(x):
-        y0, sub = unravel_dyn(x)
-        params = {**base, **sub, "gm": {**base["gm"], **sub["gm"]}}
-        traj = propagate(dyn, y0, t0, t1, params, rtol=config.rtol, atol=config.atol)
-        obs = observables(traj, p_meas0, constants.R_MOON, zeros, zeros)
-        return obs, traj.states(jnp.asarray(grid))
-
-    (obs0, H_dyn), (states, phi) = jax.jit(
-        lambda x: jax.tree.map(lambda a, b: (a, b), h_dyn(x), jax.jacfwd(h_dyn)(x))
-    )(x_dyn)
-    names_dyn = flatten_names({"y0": free_dyn[0]}) + flatten_names(free_dyn[1])
+    H_dyn, phi, states = _dynamical_jacobian(
+        dyn, free_dyn, jnp.asarray(t0), jnp.asarray(t1), jnp.asarray(grid_p), arc, eph, eo,
+        stations, config.rtol, config.atol)
+    names_all = flatten_names({"y0": free_dyn[0]}) + flatten_names(free_dyn[1])
+    # Stochastic batches starting at or after t1 are padding: no observable or state sees them.
+    edges = np.asarray(dyn.stochastic_edges)
+    n_used = int(np.sum(edges[:-1] < t1))
+    keep = [i for i, n in enumerate(names_all)
+            if not (n.startswith("stochastic[") and int(n[11:].split(",")[0]) >= n_used)]
+    names_dyn = [names_all[i] for i in keep]
+    H_dyn, phi = np.asarray(H_dyn)[:, keep], np.asarray(phi)[:n_grid][:, :, keep]
+    states = np.asarray(states)[:n_grid]
 
     # -- pass 2: measurement parameters on the fixed reference -----------------------------
-    hips = np.asarray(ev["hip"], dtype=int)
-    uniq, first = np.unique(hips, return_index=True)
-    free_meas = (p_meas0, jnp.asarray(constants.R_MOON), jnp.zeros(n_ev), jnp.zeros(n_ev))
-    x_meas, unravel_meas = ravel_pytree(free_meas)
-
-    def h_meas(x):
-        pm, radius, dra, ddec = unravel_meas(x)
-        return observables(plan.trajectory, pm, radius, dra, ddec)
-
-    H_meas = np.asarray(jax.jit(jax.jacfwd(h_meas))(x_meas))
+    free_meas = (p_meas0, jnp.asarray(constants.R_MOON), jnp.zeros(m_ev), jnp.zeros(m_ev))
+    H_meas = np.asarray(_measurement_jacobian(plan.trajectory, free_meas, arc, eph, eo, stations))
     n_pm = len(flatten_names(p_meas0))
     names_pm = _measurement_names(flatten_names(p_meas0), st_names)
-    # One star seen in several events is one parameter: sum its event columns.
+    hips = np.asarray(ev["hip"], dtype=int)
+    uniq, first = np.unique(hips, return_index=True)
+    # One star seen in several events is one parameter: sum its (real) event columns.
     cols = [H_meas[:, : n_pm], H_meas[:, n_pm : n_pm + 1]]
     star_names = []
-    ra_cols = H_meas[:, n_pm + 1 : n_pm + 1 + n_ev]
-    dec_cols = H_meas[:, n_pm + 1 + n_ev :]
+    ra_cols = H_meas[:, n_pm + 1 : n_pm + 1 + m_ev][:, :n_ev]
+    dec_cols = H_meas[:, n_pm + 1 + m_ev :][:, :n_ev]
     for hip in uniq:
         sel = hips == hip
         cols += [ra_cols[:, sel].sum(axis=1, keepdims=True),
                  dec_cols[:, sel].sum(axis=1, keepdims=True)]
         star_names += [f"star.{hip}.ra", f"star.{hip}.dec"]
-    H = np.concatenate([np.asarray(H_dyn)] + cols, axis=1)
+    H = np.concatenate([H_dyn] + cols, axis=1)
     names = names_dyn + names_pm + ["moon_radius"] + star_names
 
-    m_rad = sch.capacity
+    nt = pad.n_tracking
     sig = noise_sigmas(config.range_sigma_km, config.doppler_sigma_km_s)
-    kind = np.concatenate([np.asarray(sch.kind), np.full(n_ev, OCCULTATION)])
-    sigma_obs = np.concatenate([np.where(np.asarray(sch.kind) == RANGE, sig["range"],
-                                         sig["doppler"]),
-                                np.full(n_ev, config.occultation_sigma_s)])
-    mask = np.concatenate([np.asarray(sch.mask), np.ones(n_ev, dtype=bool)])
-    dEdt = np.concatenate([np.ones(m_rad), np.asarray(ev["dEdt"])])
+    kind = np.concatenate([np.full(nt, RANGE), np.full(nt, DOPPLER), np.full(m_ev, OCCULTATION)])
+    sigma_obs = np.concatenate([np.full(nt, sig["range"]), np.full(nt, sig["doppler"]),
+                                np.full(m_ev, config.occultation_sigma_s)])
+    real = lambda n, size: np.arange(size) < n  # noqa: E731
+    mask = np.concatenate([real(ir.size, nt), real(idp.size, nt), real(n_ev, m_ev)])
+    dEdt = np.concatenate([np.ones(2 * nt), np.asarray(ev["dEdt"])[re]])
     star_sig = None
-    if config.star_sigma == "hipparcos" and uniq.size:
+    if uniq.size:
         # Hipparcos 2 sigmas propagated from J1991.25 to the arc with the proper-motion errors.
         obs = catalog.select(np.asarray(ev["star"], dtype=int)[first])
         years = (t0 - T_HIPPARCOS) / (365.25 * constants.DAY)
@@ -323,13 +448,23 @@ def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig()) -> A
             catalogue_star_sigma(np.asarray(obs.e_ra), np.asarray(obs.e_pm_ra), years),
             catalogue_star_sigma(np.asarray(obs.e_dec), np.asarray(obs.e_pm_dec), years),
         ], axis=1)
+    J = ArcJacobians(H, names, sigma_obs, kind, mask, dEdt, phi, names_dyn, grid, states, uniq,
+                     None, n_used, st_names, star_sig)
+    return with_parameters(J, config)
+
+
+def with_parameters(j: ArcJacobians, config: StudyConfig) -> ArcJacobians:
+    """The same Jacobians with the parameter set (Table 3) of `config`: its Moon-shape model and
+    sigma and its star-direction sigmas. Nothing is recomputed but the a priori sigmas and
+    roles, so the modelling options of the paper's Tables 4 and 5 are compared on one set of
+    Jacobians."""
+    star_sig = j.star_catalogue_sigma if config.star_sigma == "hipparcos" else None
     ps = lumio_table3(
-        len(dyn.stochastic_edges) - 1, list(uniq), list(st_names), star_sigma=config.star_sigma,
+        j.n_batches, list(j.hip), list(j.stations), star_sigma=config.star_sigma,
         star_catalogue_sigmas=star_sig, shape_model=config.shape_model,
         moon_radius_sigma=config.shape_sigma_km,
     )
-    return ArcJacobians(H, names, sigma_obs, kind, mask, dEdt, np.asarray(phi), names_dyn,
-                        grid, np.asarray(states), uniq, ps)
+    return dataclasses.replace(j, parameters=ps)
 
 
 def _scenarios(j: ArcJacobians) -> dict:
@@ -351,51 +486,122 @@ def analyse_arc(j: ArcJacobians):
     )
 
 
-def sweep_arc(j: ArcJacobians, occultation_sigma_s, shape_sigma_km):
+class ArcSensitivity(eqx.Module):
+    r"""One arc's consider σ as a pure, differentiable function of its noise settings.
+
+    Built from stored `ArcJacobians` (nothing is re-propagated); calling it runs the batch
+    covariance (`batch_covariance`), maps it on the grid and averages the RTN sigmas over the
+    arc:
+
+    $$ \bar\sigma = \frac{1}{t_1 - t_0}\int \sigma_{R,T,N}(t)\,dt, \qquad
+       P(t) = \Phi_s P_s \Phi_s^T + \text{consider terms}. $$
+
+    The occultation timing noise, the Moon-shape sigma and a per-row weight $w_i \in (0, 1]$
+    (the row's sigma becomes $\sigma_i/\sqrt{w_i}$, a smooth way to switch rows on and off for
+    gradient studies) are arguments, so `jax.vmap` gives sweeps and `jax.grad` gives trade-study
+    gradients. The stored arrays are fields (pytree leaves), so under `jax.jit` they are
+    arguments, not constants folded into the program.
+
+    **Arguments (constructor):** `j`, an `ArcJacobians`; `scenario`: ``"radiometric"`` or
+    ``"radiometric+occultations"`` (default).
+
+    **Call:** ``(occultation_sigma_s, shape_sigma_km, row_weight=None)`` → (3,) arc-averaged
+    consider σ_R, σ_T, σ_N [km]. Uses the per-event limb model for the shape sigma when the
+    arc's parameter set does (``shape_model="limb"``), else the a priori sigma of the one radius
+    per arc.
+    """
+
+    H: Array
+    sigma_obs: Array
+    dEdt: Array
+    mask: Array
+    occultation: Array
+    apriori: Array
+    phi_s: Array
+    phi_c: Array
+    ref: Array
+    ts: Array
+    solve_idx: tuple = eqx.field(static=True)
+    consider_idx: tuple = eqx.field(static=True)
+    mapped_consider: tuple = eqx.field(static=True)
+    radius_col: int | None = eqx.field(static=True)
+    limb: bool = eqx.field(static=True)
+
+    def __init__(self, j: ArcJacobians, scenario: str = "radiometric+occultations"):
+        scen = _scenarios(j)
+        if scenario not in scen:
+            raise ValueError(f"scenario {scenario!r}: use one of {sorted(scen)}")
+        ps = j.parameters.select(j.names, unknown="ignore")
+        si, ci = ps.solve_idx, ps.consider_idx
+        self.H = jnp.asarray(j.H)
+        self.sigma_obs = jnp.asarray(j.sigma_obs)
+        self.dEdt = jnp.asarray(j.dEdt)
+        self.mask = jnp.asarray(scen[scenario], dtype=float)
+        self.occultation = jnp.asarray(j.kind == OCCULTATION)
+        self.apriori = jnp.asarray(ps.sigma)
+        self.phi_s = columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(si))
+        # Only consider parameters the dynamics sees (the GMs) have state partials; the others
+        # (stars, stations, media, EOP) reach the state through the sensitivity alone, so their
+        # zero columns are dropped from the mapping (exact, and most of its cost).
+        phi_c = np.asarray(columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(ci)))
+        self.mapped_consider = tuple(int(k) for k in np.flatnonzero(np.any(phi_c != 0, axis=(0, 1))))
+        self.phi_c = jnp.asarray(phi_c[:, :, list(self.mapped_consider)])
+        self.ref = jnp.asarray(j.grid_states)
+        self.ts = jnp.asarray(j.grid_ts)
+        self.solve_idx = tuple(int(i) for i in si)
+        self.consider_idx = tuple(int(i) for i in ci)
+        self.radius_col = ps.names.index("moon_radius") if "moon_radius" in ps.names else None
+        self.limb = ps.limb_sigma is not None
+
+    def __call__(self, occultation_sigma_s, shape_sigma_km, row_weight=None):
+        sigma = jnp.where(self.occultation, occultation_sigma_s, self.sigma_obs)
+        apriori = self.apriori
+        if self.limb:
+            sigma = limb_timing_sigma(sigma, self.dEdt, shape_sigma_km, self.occultation)
+        elif self.radius_col is not None:
+            apriori = apriori.at[self.radius_col].set(shape_sigma_km)
+        if row_weight is not None:
+            # Tiny floor: a weight that underflows to 0 leaves a finite (huge) sigma, no NaN.
+            sigma = sigma / jnp.sqrt(jnp.maximum(row_weight, 1e-300))
+        cov = batch_covariance(self.H, sigma, self.mask, np.asarray(self.solve_idx, dtype=int),
+                               np.asarray(self.consider_idx, dtype=int), apriori,
+                               condition=False)
+        mc = np.asarray(self.mapped_consider, dtype=int)
+        P = map_covariance(self.phi_s, cov.consider_covariance, self.phi_c,
+                           cov.sensitivity[:, mc], cov.consider_sigma[mc])
+        s = rtn_sigma(rtn_covariance(P, self.ref[:, :3], self.ref[:, 3:]))
+        return arc_average(s, self.ts)[:3]
+
+
+@eqx.filter_jit
+def _sweep(model, sig_t, sig_s):
+    return jax.vmap(model, in_axes=(0, 0))(sig_t, sig_s)
+
+
+def sweep_arc(j: ArcJacobians, occultation_sigma_s, shape_sigma_km, *, shard: bool = True):
     """Arc-averaged consider σ_R/T/N [km] of the +occultations scenario over a sweep.
 
     Both arguments are 1-D arrays of equal length (one configuration each; broadcast a scalar
-    with `numpy.full`); the sweep is one `jax.vmap` over the stored Jacobians, nothing is
-    re-propagated. Uses the per-event limb model for the shape sigma when the arc's parameter
-    set does (`shape_model="limb"`), else the a priori sigma of the one radius per arc.
+    with `numpy.full`); the sweep is one `jax.vmap` of `ArcSensitivity` over the stored
+    Jacobians, nothing is re-propagated. With `shard` (default) and more than one visible
+    device, the configurations are split over all of them with `jax.sharding` (the Jacobians
+    replicated); the result does not depend on the device count.
 
     **Returns:**
 
     (k, 3) arc-averaged position sigmas [km] for the k configurations.
     """
-    ps = j.parameters.select(j.names, unknown="ignore")
-    si, ci = ps.solve_idx, ps.consider_idx
-    occ = np.asarray(j.kind == OCCULTATION)
-    mask = jnp.asarray(j.mask, dtype=float)
-    H = jnp.asarray(j.H)
-    phi_s = columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(si))
-    phi_c = columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(ci))
-    ref = jnp.asarray(j.grid_states)
-    ts = jnp.asarray(j.grid_ts)
-    radius_col = ps.names.index("moon_radius") if "moon_radius" in ps.names else None
-    limb = ps.limb_sigma is not None
-    base_sigma = jnp.asarray(j.sigma_obs)
-    apriori0 = jnp.asarray(ps.sigma)
-    dEdt = jnp.asarray(j.dEdt)
-
-    def one(sig_t, sig_shape, H, base_sigma, dEdt, mask, apriori0, phi_s, phi_c, ref, ts):
-        sigma = jnp.where(occ, sig_t, base_sigma)
-        apriori = apriori0
-        if limb:
-            sigma = limb_timing_sigma(sigma, dEdt, sig_shape, occ)
-        elif radius_col is not None:
-            apriori = apriori.at[radius_col].set(sig_shape)
-        cov = batch_covariance(H, sigma, mask, si, ci, apriori, condition=False)
-        P = map_covariance(phi_s, cov.consider_covariance, phi_c, cov.sensitivity,
-                           cov.consider_sigma)
-        s = rtn_sigma(rtn_covariance(P, ref[:, :3], ref[:, 3:]))
-        return arc_average(s, ts)[:3]
-
-    # The stored Jacobians are arguments (not closure constants, which XLA would fold).
-    f = jax.jit(jax.vmap(one, in_axes=(0, 0) + (None,) * 9))
-    return np.asarray(f(jnp.asarray(occultation_sigma_s, dtype=float),
-                        jnp.asarray(shape_sigma_km, dtype=float), H, base_sigma, dEdt, mask,
-                        apriori0, phi_s, phi_c, ref, ts))
+    sig_t = np.asarray(occultation_sigma_s, dtype=float).ravel()
+    sig_s = np.asarray(shape_sigma_km, dtype=float).ravel()
+    if sig_t.shape != sig_s.shape:
+        raise ValueError(f"occultation_sigma_s ({sig_t.size}) and shape_sigma_km ({sig_s.size}) "
+                         "must have one value per configuration")
+    for name, v in (("occultation_sigma_s", sig_t), ("shape_sigma_km", sig_s)):
+        if not np.all(np.isfinite(v) & (v > 0)):
+            raise ValueError(f"every {name} must be positive and finite, got {v}")
+    model = ArcSensitivity(j)
+    return np.asarray(sharded_map(lambda a, b: _sweep(model, a, b), sig_t, sig_s,
+                                  shard=shard))
 
 
 #: Names of the visibility outcomes, for reports.
@@ -408,6 +614,8 @@ VISIBILITY_REASONS = REASONS
 _CYCLE_COLUMNS = ["cycle", "start_utc", "end_utc", "n_occultations", "R_rad_m", "T_rad_m",
                   "N_rad_m", "R_occ_m", "T_occ_m", "N_occ_m"]
 _SWEEP_COLUMNS = ["cycle", "sigma", "R_m", "T_m", "N_m"]
+#: The modelling options compared for Tables 4 and 5: (Moon-shape model, star-direction sigma).
+VARIANTS = (("limb", "hipparcos"), ("radius", "hipparcos"), ("limb", "paper"), ("radius", "paper"))
 NOISE_SWEEP_S = (0.1, 1.0, 10.0)  #: the paper's Table 4 timing noises [s]
 SHAPE_SWEEP_KM = (0.01, 0.1, 1.0)  #: the paper's Table 5 Moon-shape sigmas [km]
 
@@ -471,29 +679,37 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
 
     T = _time.perf_counter()
     plans = {}
-    for c in tqdm(reference.cycles, desc="observation plans (events, passes)", disable=not progress):
+    # One stochastic batch count and one padding for every cycle: one compilation serves all.
+    numbers = [c.number for c in reference.cycles]
+    if cycles is not None:
+        unknown = sorted({int(c) for c in cycles} - set(numbers))
+        if unknown:
+            raise ValueError(f"no science cycles {unknown}; the reference has 1..{len(numbers)}")
+    # Explicit cycles: plan only those; otherwise every cycle (the quick setting picks from all).
+    to_plan = [c for c in reference.cycles if cycles is None or c.number in set(map(int, cycles))]
+    n_batches = max(batch_edges(c.start, c.end).size - 1 for c in reference.cycles)
+    for c in tqdm(to_plan, desc="observation plans (events, passes)", disable=not progress):
         y0 = reference.exact_state(c.start, dyn_ref)
         plans[c.number] = plan_arc(c.number, c.start, c.end, y0, eph=eph, eo=eo,
-                                   catalog=catalog, config=config)
+                                   catalog=catalog, config=config, n_batches=n_batches)
+    padding = ArcPadding.for_plans(plans.values(), config)
     timings["plans_s"] = _time.perf_counter() - T
     if cycles is not None:
-        chosen = sorted(int(c) for c in cycles)
-        unknown = [c for c in chosen if c not in plans]
-        if unknown:
-            raise ValueError(f"no science cycles {unknown}; the reference has 1..{len(plans)}")
+        chosen = sorted({int(c) for c in cycles})
     else:
         chosen = sorted(plans) if full else choose_quick_cycles(plans)
 
     rows, noise_rows, shape_rows, curves, jac_time, cov_time = [], [], [], {}, 0.0, 0.0
+    variant_rows = []
     for k in tqdm(chosen, desc="Jacobians and covariances", disable=not progress):
         p = plans[k]
         T = _time.perf_counter()
-        J = arc_jacobians(p, eph=eph, eo=eo, catalog=catalog, config=config)
+        J = arc_jacobians(p, eph=eph, eo=eo, catalog=catalog, config=config, padding=padding)
         jac_time += _time.perf_counter() - T
         T = _time.perf_counter()
         res = analyse_arc(J)
         avg = np.asarray(res.average)[:, :3] * 1e3
-        n_occ = int(np.sum(J.kind == OCCULTATION))
+        n_occ = int(np.sum((J.kind == OCCULTATION) & J.mask))
         rows.append({
             "cycle": k, "start_utc": utc_iso(p.t0, 0)[:19], "end_utc": utc_iso(p.t1, 0)[:19],
             "n_occultations": n_occ,
@@ -501,18 +717,23 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
             "R_occ_m": avg[1, 0], "T_occ_m": avg[1, 1], "N_occ_m": avg[1, 2],
         })
         curves[k] = ((np.asarray(res.ts) - p.t0) / 86400.0, np.asarray(res.sigma_rtn)[:, :, :3] * 1e3)
-        if n_occ:
-            # Both sweeps in one vmap (one compile): noise at the nominal shape sigma, then shape
-            # at the nominal noise.
-            sig_t = np.concatenate([NOISE_SWEEP_S, np.full(3, config.occultation_sigma_s)])
-            sig_s = np.concatenate([np.full(3, config.shape_sigma_km), SHAPE_SWEEP_KM])
-            sw = sweep_arc(J, sig_t, sig_s) * 1e3
-            ns, ss = sw[:3], sw[3:]
-            for s, v in zip(NOISE_SWEEP_S, ns):
-                noise_rows.append({"cycle": k, "sigma": s, "R_m": v[0], "T_m": v[1], "N_m": v[2]})
-            for s, v in zip(SHAPE_SWEEP_KM, ss):
-                shape_rows.append({"cycle": k, "sigma": s * 1e3, "R_m": v[0], "T_m": v[1],
-                                   "N_m": v[2]})
+        # Tables 4 and 5 for each modelling option (Moon shape: per-event limb / one radius;
+        # star directions: Hipparcos / the paper's 3"), on the same Jacobians. Both sweeps in
+        # one vmap: noise at the nominal shape sigma, then shape at the nominal noise.
+        sig_t = np.concatenate([NOISE_SWEEP_S, np.full(3, config.occultation_sigma_s)])
+        sig_s = np.concatenate([np.full(3, config.shape_sigma_km), SHAPE_SWEEP_KM])
+        for shape_model, star_sigma in VARIANTS:
+            cfg_v = dataclasses.replace(config, shape_model=shape_model, star_sigma=star_sigma)
+            sw = sweep_arc(with_parameters(J, cfg_v), sig_t, sig_s) * 1e3
+            default = shape_model == config.shape_model and star_sigma == config.star_sigma
+            for name, sigmas, vals, unit in (("noise", NOISE_SWEEP_S, sw[:3], 1.0),
+                                             ("shape", SHAPE_SWEEP_KM, sw[3:], 1e3)):
+                for sv, v in zip(sigmas, vals):
+                    row = {"cycle": k, "sigma": sv * unit, "R_m": v[0], "T_m": v[1], "N_m": v[2]}
+                    variant_rows.append({"sweep": name, "shape_model": shape_model,
+                                         "star_sigma": star_sigma, **row})
+                    if default:
+                        (noise_rows if name == "noise" else shape_rows).append(row)
         cov_time += _time.perf_counter() - T
     timings["jacobians_s"], timings["covariance_and_sweeps_s"] = jac_time, cov_time
 
@@ -531,6 +752,13 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
             sel = [r for r in sweep if r["sigma"] == s]
             sweep.append({"cycle": "all", "sigma": s,
                           **{c: float(np.mean([r[c] for r in sel])) for c in ("R_m", "T_m", "N_m")}})
+    for key in sorted({(r["sweep"], r["shape_model"], r["star_sigma"], r["sigma"])
+                       for r in variant_rows}, key=str):
+        sel = [r for r in variant_rows if (r["sweep"], r["shape_model"], r["star_sigma"],
+                                            r["sigma"]) == key]
+        variant_rows.append({"sweep": key[0], "shape_model": key[1], "star_sigma": key[2],
+                             "cycle": "all", "sigma": key[3],
+                             **{c: float(np.mean([r[c] for r in sel])) for c in ("R_m", "T_m", "N_m")}})
 
     report.write_csv(out / "cycles.csv", rows + [avg_row], _CYCLE_COLUMNS)
     md_cols = ["cycle", "n_occultations", "R_rad_m", "R_occ_m", "R_ratio", "T_rad_m", "T_occ_m",
@@ -541,6 +769,8 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
                           "averages)")
     report.write_csv(out / "sensitivity_noise.csv", noise_rows, _SWEEP_COLUMNS)
     report.write_csv(out / "sensitivity_shape.csv", shape_rows, _SWEEP_COLUMNS)
+    report.write_csv(out / "sensitivity_variants.csv", variant_rows,
+                     ["sweep", "shape_model", "star_sigma"] + _SWEEP_COLUMNS)
 
     # Figures like the paper's 4 (richest), 5 (poorest) and 6 (all cycles analysed).
     by_occ = sorted(rows, key=lambda r: r["n_occultations"])
@@ -576,14 +806,15 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
                             "short": c.short,
                             "visible_occultations": int(plans[c.number].events["t"].size),
                             "candidates": plans[c.number].visibility_counts}
-                           for c in reference.cycles],
+                           for c in reference.cycles if c.number in plans],
         "cycles": rows, "average": avg_row, "sensitivity_noise": noise_rows,
-        "sensitivity_shape": shape_rows, "paper": paper,
+        "sensitivity_shape": shape_rows, "sensitivity_variants": variant_rows, "paper": paper,
         "paper_average_ratios": {c: paper["table_big_label"]["average"][f"{c}_ratio"] for c in "RTN"},
         "figures": figs, "timings_s": timings,
         "provenance": {"ephemeris": eph.kernel_name, "catalogue": "Hipparcos 2 (ESA/CDS I/311)",
                        "earth_field": "EGM2008", "moon_field": "GL0660B",
                        "reference": reference.metadata},
     }
+    summary["comparison"] = report.write_comparison(out / "comparison.md", summary)
     report.write_json(out / "summary.json", summary)
     return summary

@@ -22,3 +22,48 @@ def test_summary_writes_json(tmp_path, capsys):
     assert 356_000 < d["min"] < 360_000 and 404_000 < d["max"] < 407_000
     assert out["earth_orientation"]["iers_predictions_end"] < "2029-03-01"
     assert "CR3BP L2 halo" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_study_one_cycle(tmp_path, capsys):
+    # The main job on one short science cycle (15, 2.9 days) of the packaged reference, as the
+    # command line runs it: stable file names and columns, the paper's numbers beside ours, and
+    # the default model's sweeps monotone (smaller noise / shape sigma never increase σ).
+    import csv
+
+    assert main(["study", "--cycles", "15", "--out", str(tmp_path), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "paper: 0.72 0.60 0.51" in printed
+
+    def read(name):
+        with open(tmp_path / name) as f:
+            return list(csv.DictReader(f))
+
+    rows = read("cycles.csv")
+    assert list(rows[0]) == ["cycle", "start_utc", "end_utc", "n_occultations", "R_rad_m",
+                             "T_rad_m", "N_rad_m", "R_occ_m", "T_occ_m", "N_occ_m"]
+    assert [r["cycle"] for r in rows] == ["15", "all"]
+    assert int(rows[0]["n_occultations"]) > 0
+    for c in "RTN":
+        assert 0 < float(rows[0][f"{c}_occ_m"]) <= float(rows[0][f"{c}_rad_m"])
+    for name, sigmas in (("sensitivity_noise.csv", [0.1, 1.0, 10.0]),
+                         ("sensitivity_shape.csv", [10.0, 100.0, 1000.0])):
+        sw = read(name)
+        assert list(sw[0]) == ["cycle", "sigma", "R_m", "T_m", "N_m"]
+        one = sorted((r for r in sw if r["cycle"] == "15"), key=lambda r: float(r["sigma"]))
+        assert [float(r["sigma"]) for r in one] == sigmas
+        for c in ("R_m", "T_m", "N_m"):
+            v = [float(r[c]) for r in one]
+            assert v[0] <= v[1] * (1 + 1e-9) and v[1] <= v[2] * (1 + 1e-9), (name, c, v)
+        # The nominal point (1 s, 100 m) is the cycle table's +occultations value.
+        nominal = next(r for r in one if float(r["sigma"]) in (1.0, 100.0))
+        assert float(nominal["T_m"]) == pytest.approx(float(rows[0]["T_occ_m"]), rel=1e-6)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert {"config", "provenance", "git_commit", "timings_s", "comparison", "paper"} <= set(s)
+    assert s["paper_average_ratios"] == {"R": 0.72, "T": 0.6, "N": 0.51}
+    assert s["comparison"]["noise"]["closest_to_paper"] in {
+        "limb/hipparcos", "radius/hipparcos", "limb/paper", "radius/paper"}
+    md = (tmp_path / "comparison.md").read_text()
+    assert "| paper | 9.08 | 6.55 | 0.72 |" in md and "Table 5" in md
+    for png in ("sigma_rtn_all_cycles.png", "sigma_rtn_cycle15_richest.png"):
+        assert (tmp_path / png).stat().st_size > 10_000

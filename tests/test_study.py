@@ -7,6 +7,7 @@ import lumiojax as lj
 from lumiojax.frames import EarthOrientation
 from lumiojax.study import (
     OCCULTATION,
+    ArcPadding,
     StudyConfig,
     _measurement_names,
     analyse_arc,
@@ -34,11 +35,17 @@ def test_measurement_names_follow_the_estimation_scheme():
     assert got == ["station.KOUROU[2]", "trop_wet.CEBREROS", "iono_night.KOUROU", "eop.ut1"]
 
 
+_CFG = StudyConfig(degree_earth=2, degree_moon=4, grid_step_s=1800.0)
+
+
 @pytest.fixture(scope="module")
-def arc():
-    eph = lj.Ephemeris.default()
-    eo = EarthOrientation.build(eph.t_start, eph.t_stop)
-    cat = lj.load_catalog(6.0)
+def tables(eph):
+    return EarthOrientation.build(eph.t_start, eph.t_stop), lj.load_catalog(6.0)
+
+
+@pytest.fixture(scope="module")
+def arc(eph, tables):
+    eo, cat = tables
     # A state 40,000 km out of the Earth–Moon line at the L2 distance: the Earth stays clear of
     # the camera boresight, so occultations are visible.
     m = np.asarray(eph.state("moon", T0, "earth"))
@@ -46,7 +53,7 @@ def arc():
     y0 = k * m
     n = np.cross(m[:3], m[3:])
     y0[:3] += 40_000.0 * n / np.linalg.norm(n)
-    cfg = StudyConfig(degree_earth=2, degree_moon=4, grid_step_s=1800.0)
+    cfg = _CFG
     plan = plan_arc(1, T0, T0 + 3 * 86400.0, y0, eph=eph, eo=eo, catalog=cat, config=cfg)
     return plan, arc_jacobians(plan, eph=eph, eo=eo, catalog=cat, config=cfg)
 
@@ -54,18 +61,19 @@ def arc():
 @pytest.mark.slow
 def test_arc_structure_and_scenarios(arc):
     plan, J = arc
-    n_occ = int(np.sum(J.kind == OCCULTATION))
+    n_occ = int(np.sum((J.kind == OCCULTATION) & J.mask))
     print(f"events: {plan.visibility_counts}; rows {J.H.shape[0]}, columns {J.H.shape[1]}")
     assert n_occ == plan.events["t"].size > 0
-    assert J.H.shape == (plan.schedule.capacity + n_occ, len(J.names))
+    assert int(J.mask.sum()) == int(plan.schedule.mask.sum()) + n_occ
+    assert J.H.shape == (J.kind.size, len(J.names))
     assert J.names[:6] == [f"y0[{i}]" for i in range(6)]
     assert {"gm.moon", "gm.earth", "srp_scale", "moon_radius", "eop.ut1"} <= set(J.names)
     # Occultation times do not depend on station or media parameters, ranges not on stars.
-    occ = J.kind == OCCULTATION
+    occ = (J.kind == OCCULTATION) & J.mask
     st_cols = [i for i, n in enumerate(J.names) if n.startswith(("station.", "trop_", "iono_"))]
     star_cols = [i for i, n in enumerate(J.names) if n.startswith("star.")]
     assert np.all(J.H[np.ix_(occ, st_cols)] == 0.0)
-    assert np.all(J.H[np.ix_(~occ, star_cols)] == 0.0)
+    assert np.all(J.H[np.ix_(J.kind != OCCULTATION, star_cols)] == 0.0)
     # An event time moves by ~1/|dE/dt| s per km of Moon radius (IFT: dt/dξ = 1/(dE/dt)).
     r = J.names.index("moon_radius")
     np.testing.assert_allclose(J.H[occ, r], 1.0 / J.dEdt[occ], rtol=1e-9)
@@ -73,6 +81,29 @@ def test_arc_structure_and_scenarios(arc):
     rad, both = np.asarray(res.average)[:, :3]
     print(f"arc-average sigma R/T/N [m]: radiometric {rad * 1e3}, +occultations {both * 1e3}")
     assert np.all(both <= rad * (1 + 1e-9))
+
+
+@pytest.mark.slow
+def test_padding_changes_nothing(arc, tables):
+    # Padding (more stochastic batches than the arc needs, more tracking rows, event slots and
+    # grid epochs: what lets every arc of a study share one compilation) leaves the real rows of
+    # H and the covariance as an unpadded computation gives them.
+    plan, J = arc
+    eph, (eo, cat), cfg = plan.dynamics.ephemeris, tables, _CFG
+    need = plan.dynamics.stochastic_edges.size - 1
+    plan_p = plan_arc(1, plan.t0, plan.t1, plan.y0, eph=eph, eo=eo, catalog=cat, config=cfg,
+                      n_batches=need + 4)
+    base = ArcPadding.for_plans([plan_p], cfg)
+    pad = ArcPadding(base.n_tracking + 64, base.n_events + 32, base.n_grid + 7)
+    Jp = arc_jacobians(plan_p, eph=eph, eo=eo, catalog=cat, config=cfg, padding=pad)
+    assert Jp.names == J.names
+    assert Jp.H.shape[0] == J.H.shape[0] + 2 * 64 + 32
+    for kind in (0, 1, OCCULTATION):
+        a = J.H[(J.kind == kind) & J.mask]
+        b = Jp.H[(Jp.kind == kind) & Jp.mask]
+        np.testing.assert_allclose(b, a, rtol=1e-7, atol=1e-9 * np.abs(a).max())
+    np.testing.assert_allclose(np.asarray(analyse_arc(Jp).average),
+                               np.asarray(analyse_arc(J).average), rtol=1e-7)
 
 
 @pytest.mark.slow

@@ -292,7 +292,11 @@ def covariance_analysis(
     if ref.shape != (ts.shape[0], 6):
         raise ValueError(f"ref_states has shape {ref.shape}; expected ({ts.shape[0]}, 6)")
     phi_s = columns_for(phi, phi_names, ps.names_of(si))
-    phi_c = columns_for(phi, phi_names, ps.names_of(ci))
+    phi_c = np.asarray(columns_for(phi, phi_names, ps.names_of(ci)))
+    # Consider parameters without state partials (stars, stations, media, EOP) reach the state
+    # through the sensitivity alone: mapping only the others is exact and much cheaper.
+    mc = np.flatnonzero(np.any(phi_c != 0, axis=(0, 1)))
+    phi_c = jnp.asarray(phi_c[:, :, mc])
     if phi_s.shape[0] != ts.shape[0]:
         raise ValueError(f"phi has {phi_s.shape[0]} epochs; ts has {ts.shape[0]}")
     apriori = jnp.asarray(ps.sigma)
@@ -302,8 +306,8 @@ def covariance_analysis(
         cov = batch_covariance(H, sigma_obs, mask, si, ci, apriori, method=method)
         Pf = rtn_covariance(map_covariance(phi_s, cov.covariance), ref[:, :3], ref[:, 3:])
         Pc = rtn_covariance(
-            map_covariance(phi_s, cov.consider_covariance, phi_c, cov.sensitivity,
-                           cov.consider_sigma),
+            map_covariance(phi_s, cov.consider_covariance, phi_c, cov.sensitivity[:, mc],
+                           cov.consider_sigma[mc]),
             ref[:, :3], ref[:, 3:],
         )
         sf, sc = rtn_sigma(Pf), rtn_sigma(Pc)
