@@ -105,7 +105,8 @@ class ArcPlan:
     `t0`), `dynamics`, `trajectory` (the reference propagated in `dynamics`), `schedule`
     (`TrackingSchedule`), `events` (dict of numpy arrays of the *visible, non-grazing* events:
     t, star (catalogue row), hip, kind, dEdt, lower, upper), `candidates` (all events found,
-    with a `reason` column: index into `visibility.REASONS`), `visibility_counts`.
+    with a `reason` column: index into `visibility.REASONS`), `visibility_counts`, `timings`
+    (wall seconds of each planning stage: propagation, schedule, events, visibility).
     """
 
     number: int
@@ -118,6 +119,7 @@ class ArcPlan:
     events: dict
     candidates: dict
     visibility_counts: dict
+    timings: dict = dataclasses.field(default_factory=dict)
 
 
 def plan_arc(number, t0, t1, y0, *, eph, eo, catalog, config=StudyConfig(),
@@ -141,15 +143,28 @@ def plan_arc(number, t0, t1, y0, *, eph, eo, catalog, config=StudyConfig(),
 
     An `ArcPlan`.
     """
+    import time as _time
+
+    clock = [_time.perf_counter()]
+    timings = {}
+
+    def lap(name):
+        clock.append(_time.perf_counter())
+        timings[name] = clock[-1] - clock[-2]
+
     t0, t1 = float(t0), float(t1)
     rules = VisibilityRules(vmax=config.vmax) if rules is None else rules
     dyn = Dynamics.lumio(eph, t0=t0, t1=t1, degree_earth=config.degree_earth,
                          degree_moon=config.degree_moon, earth_orientation=eo,
                          n_batches=n_batches)
     y0 = jnp.asarray(y0, dtype=float)
-    traj = _propagate_arc(dyn, y0, jnp.asarray(t0), jnp.asarray(t1), config.rtol, config.atol)
+    traj = jax.block_until_ready(
+        _propagate_arc(dyn, y0, jnp.asarray(t0), jnp.asarray(t1), config.rtol, config.atol))
+    lap("propagation_s")
     schedule = build_schedule(traj.state, t0, t1, eo, passes=passes)
+    lap("schedule_s")
     ev = find_events(traj, catalog, eph, t0, t1).to_numpy()
+    lap("events_s")
     if ev["t"].size:
         vis = _visibility(traj, eph, catalog, ev, rules)
         reason = np.asarray(vis["reason"])
@@ -160,8 +175,9 @@ def plan_arc(number, t0, t1, y0, *, eph, eo, catalog, config=StudyConfig(),
     candidates = {**ev, "reason": reason}
     events = {k: v[visible] for k, v in ev.items()}
     counts = summarise(jnp.asarray(reason)) if reason.size else {"candidates": 0}
+    lap("visibility_s")
     return ArcPlan(int(number), t0, t1, np.asarray(y0), dyn, traj, schedule, events, candidates,
-                   {k: int(v) for k, v in counts.items()})
+                   {k: int(v) for k, v in counts.items()}, timings)
 
 
 # Module-level compiled stages: every argument that changes from arc to arc is an array (epochs
@@ -533,6 +549,14 @@ class ArcSensitivity(eqx.Module):
             raise ValueError(f"scenario {scenario!r}: use one of {sorted(scen)}")
         ps = j.parameters.select(j.names, unknown="ignore")
         si, ci = ps.solve_idx, ps.consider_idx
+        # Consider parameters that no row and no state partial sees (a station with no pass of
+        # this arc, its media) change no covariance but make the QR factor singular, whose
+        # derivative rule then gives NaN gradients: leave them out (exact).
+        rows = np.asarray(scen[scenario], dtype=bool)
+        seen = np.any(np.asarray(j.H)[rows] != 0, axis=0)
+        phi_all = np.asarray(columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(ci)))
+        seen_c = seen[np.asarray(ci, dtype=int)] | np.any(phi_all != 0, axis=(0, 1))
+        ci = np.asarray(ci, dtype=int)[seen_c]
         self.H = jnp.asarray(j.H)
         self.sigma_obs = jnp.asarray(j.sigma_obs)
         self.dEdt = jnp.asarray(j.dEdt)
@@ -666,6 +690,7 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
+    T_all = _time.perf_counter()
     T = _time.perf_counter()
     if reference is None:
         from .lumio import reference_trajectory
@@ -694,20 +719,26 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
                                    catalog=catalog, config=config, n_batches=n_batches)
     padding = ArcPadding.for_plans(plans.values(), config)
     timings["plans_s"] = _time.perf_counter() - T
+    for stage in ("propagation_s", "schedule_s", "events_s", "visibility_s"):
+        timings[f"plan_{stage}"] = float(sum(p.timings.get(stage, 0.0) for p in plans.values()))
     if cycles is not None:
         chosen = sorted({int(c) for c in cycles})
     else:
         chosen = sorted(plans) if full else choose_quick_cycles(plans)
 
     rows, noise_rows, shape_rows, curves, jac_time, cov_time = [], [], [], {}, 0.0, 0.0
-    variant_rows = []
+    variant_rows, per_cycle = [], {}
     for k in tqdm(chosen, desc="Jacobians and covariances", disable=not progress):
         p = plans[k]
         T = _time.perf_counter()
         J = arc_jacobians(p, eph=eph, eo=eo, catalog=catalog, config=config, padding=padding)
+        per_cycle.setdefault("jacobians_s", []).append(_time.perf_counter() - T)
         jac_time += _time.perf_counter() - T
         T = _time.perf_counter()
         res = analyse_arc(J)
+        jax.block_until_ready(res.average)
+        per_cycle.setdefault("covariance_s", []).append(_time.perf_counter() - T)
+        T_sw = _time.perf_counter()
         avg = np.asarray(res.average)[:, :3] * 1e3
         n_occ = int(np.sum((J.kind == OCCULTATION) & J.mask))
         rows.append({
@@ -734,8 +765,10 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
                                          "star_sigma": star_sigma, **row})
                     if default:
                         (noise_rows if name == "noise" else shape_rows).append(row)
+        per_cycle.setdefault("sweeps_s", []).append(_time.perf_counter() - T_sw)
         cov_time += _time.perf_counter() - T
     timings["jacobians_s"], timings["covariance_and_sweeps_s"] = jac_time, cov_time
+    timings["per_cycle"] = {"cycle": chosen, **per_cycle}
 
     # Averages: the ratio of averages, as the paper's "Avg." row (6.55/9.08 = 0.72).
     avg_row = {"cycle": "all", "start_utc": "", "end_utc": "",
@@ -789,6 +822,7 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
                            f"1σ position uncertainty, {len(chosen)} science cycles")
     figs["all"] = "sigma_rtn_all_cycles.png"
 
+    timings["total_s"] = _time.perf_counter() - T_all
     paper = published_results()
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,

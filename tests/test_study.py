@@ -123,3 +123,32 @@ def test_quick_cycles_pick_richest_and_poorest():
     plans = {1: P(0), 2: P(50), 3: P(10), 4: P(200), 5: P(30)}
     # richest 4 (200), poorest with any 3 (10), median of (10, 30, 50, 200) is 2 (50)
     assert choose_quick_cycles(plans) == [2, 3, 4]
+
+
+@pytest.mark.slow
+def test_sensitivity_model_value_and_gradient(arc):
+    # ArcSensitivity at the nominal settings equals the covariance analysis (another code path:
+    # covariance_analysis with its own column selection); its gradients w.r.t. the log noise and
+    # log shape sigma are finite and equal central differences (the arc does not use every
+    # station: unused consider columns must not turn the QR derivative into NaN).
+    import math
+
+    import jax
+    import jax.numpy as jnp
+
+    from lumiojax.study import ArcSensitivity
+
+    _, J = arc
+    model = ArcSensitivity(J)
+    np.testing.assert_allclose(np.asarray(model(1.0, 0.1)),
+                               np.asarray(analyse_arc(J).average)[1, :3], rtol=1e-8)
+    f = jax.jit(lambda a, b: model(jnp.exp(a), jnp.exp(b))[1:])
+    x = (0.0, math.log(0.1))
+    g = np.asarray(jax.jacfwd(lambda v: f(v[0], v[1]))(jnp.asarray(x)))
+    assert np.all(np.isfinite(g))
+    h = 1e-4
+    fd = np.stack([(np.asarray(f(x[0] + h * (i == 0), x[1] + h * (i == 1)))
+                    - np.asarray(f(x[0] - h * (i == 0), x[1] - h * (i == 1)))) / (2 * h)
+                   for i in range(2)], axis=1)
+    print(f"d sigma_T,N / d(ln sigma_t, ln sigma_shape): {g.ravel()}; FD {fd.ravel()}")
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max())

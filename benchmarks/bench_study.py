@@ -1,0 +1,104 @@
+"""Benchmark: the paper's study end to end, its stages, against one propagation measured here.
+
+Run:  python benchmarks/bench_study.py [--full] [--cycles N ...] [--out DIR]
+
+Runs `lumiojax.study.run_study` (the quick setting by default: all 22 cycles planned, three
+analysed; ``--full``: all analysed) on the packaged reference and prints the wall time of each
+stage — reference (load), plans (propagation, tracking schedule, occultation search, camera
+rules), Jacobians (two jacfwd passes), filter (covariance analysis of both scenarios), sweeps
+(Tables 4 and 5 for four modelling options), the rest (figures, files) — with JAX compilation
+inside the first cycle of each stage. The baseline, measured in the same run once everything is
+compiled: one propagation of a science cycle in the full force model (20×20 Earth and Moon,
+SRP, 1PN, stochastic batches; Dopri8, rtol = atol = 1e-12). Each stage is printed as seconds,
+share of the total and in units of that propagation; the Jacobian stage also as first cycle
+(with compile) against the later ones (compiled once, shared by all cycles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import lumiojax  # noqa: F401  (float64)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--full", action="store_true", help="analyse all 22 science cycles")
+    ap.add_argument("--cycles", type=int, nargs="+", help="analyse these cycles")
+    ap.add_argument("--out", default=None, help="study output folder (default: a temp dir)")
+    args = ap.parse_args(argv)
+
+    from lumiojax.dynamics import Dynamics
+    from lumiojax.ephemeris import Ephemeris
+    from lumiojax.forces.stochastic import batch_edges
+    from lumiojax.frames import EarthOrientation
+    from lumiojax.lumio import reference_trajectory
+    from lumiojax.study import StudyConfig, _propagate_arc, run_study
+
+    out = args.out or tempfile.mkdtemp(prefix="lumiojax_bench_study_")
+    tic = time.perf_counter()
+    s = run_study(out, full=args.full, cycles=args.cycles, progress=True)
+    wall = time.perf_counter() - tic
+    t = s["timings_s"]
+
+    # Baseline: one propagation of the longest analysed cycle, compiled (run_study compiled it).
+    ref = reference_trajectory(progress=False)
+    eph = Ephemeris.default()
+    eo = EarthOrientation.build(eph.t_start, eph.t_stop)
+    cfg = StudyConfig()
+    c = max((ref.science_cycle(k) for k in s["cycles_analysed"]), key=lambda c: c.duration_days)
+    n_batches = max(batch_edges(cc.start, cc.end).size - 1 for cc in ref.cycles)  # as run_study
+    dyn = Dynamics.lumio(eph, t0=c.start, t1=c.end, earth_orientation=eo, n_batches=n_batches)
+    y0 = jnp.asarray(ref.exact_state(c.start, ref.dynamics(eph)))
+    args_ = (dyn, y0, jnp.asarray(c.start), jnp.asarray(c.end), cfg.rtol, cfg.atol)
+    jax.block_until_ready(_propagate_arc(*args_))
+    reps = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        jax.block_until_ready(_propagate_arc(*args_).solution.ys)
+        reps.append(time.perf_counter() - t0)
+    prop = float(np.median(reps))
+
+    pc = t["per_cycle"]
+    stages = [
+        ("reference (load)", t["reference_s"]),
+        ("plans: propagation", t["plan_propagation_s"]),
+        ("plans: tracking schedule", t["plan_schedule_s"]),
+        ("plans: occultation search", t["plan_events_s"]),
+        ("plans: camera rules", t["plan_visibility_s"]),
+        ("Jacobians (2 jacfwd passes)", float(np.sum(pc["jacobians_s"]))),
+        ("filter (covariance, 2 scenarios)", float(np.sum(pc["covariance_s"]))),
+        ("sweeps (Tables 4/5 x 4 options)", float(np.sum(pc["sweeps_s"]))),
+    ]
+    rest = t["total_s"] - sum(v for _, v in stages)
+    stages.append(("figures, files, set-up", rest))
+    print(f"\nlumiojax study ({s['setting']}, cycles {s['cycles_analysed']}) on {s['device']}: "
+          f"{t['total_s']:.1f} s ({wall:.1f} s with imports)")
+    print(f"baseline: one {c.duration_days:.1f}-day propagation of cycle {c.number}, full model, "
+          f"compiled: {prop * 1e3:.0f} ms")
+    print(f"{'stage':36s} {'s':>9s} {'share':>7s} {'propagations':>13s}")
+    for name, v in stages:
+        print(f"{name:36s} {v:9.1f} {v / t['total_s']:7.1%} {v / prop:13.0f}")
+    j = pc["jacobians_s"]
+    if len(j) > 1:
+        later = float(np.mean(j[1:]))
+        print(f"Jacobians: first cycle {j[0]:.1f} s (with compile), later cycles {later:.1f} s "
+              f"each = {later / prop:.0f} propagations; compile share "
+              f"{(j[0] - later) / sum(j):.0%} of the stage")
+    rec = {"device": s["device"], "setting": s["setting"], "cycles": s["cycles_analysed"],
+           "total_s": t["total_s"], "baseline_propagation_s": prop,
+           "stages_s": dict(stages), "per_cycle": pc}
+    Path(out, "bench_study.json").write_text(json.dumps(rec, indent=2))
+    print(f"written {Path(out, 'bench_study.json')}")
+
+
+if __name__ == "__main__":
+    main()
