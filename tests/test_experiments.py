@@ -1,0 +1,175 @@
+"""The gradient machinery of experiments/ on the small synthetic arc (as tests/test_study.py).
+
+Independent references: central finite differences of the same function; the library's own
+smooth visibility twin (`event_visibility_smooth`) for the exclusion weight; the Poisson-sum
+closed form for the smooth window; the covariance without the dropped columns.
+"""
+
+import math
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import lumiojax  # noqa: F401
+from lumiojax.stations import DEFAULT_PASSES
+from lumiojax.study import OCCULTATION, ArcSensitivity, arc_jacobians, sweep_arc
+from lumiojax.visibility import VisibilityRules, event_visibility, event_visibility_smooth
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+import _common as C  # noqa: E402
+
+RTOL_FD = 1e-4  # autodiff vs central differences (requirement)
+
+
+# -- fast: the weight functions -----------------------------------------------------------------
+def test_exclusion_weight_matches_the_library_smooth_twin():
+    # Random event geometries: the product of the library's smooth Sun and Earth weights at a
+    # static exclusion angle equals exclusion_weight at that angle given as a traced value.
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        r_sc = rng.normal(size=3) * 4e5
+        r_moon = r_sc + rng.normal(size=3) * 6e4
+        r_sun, r_earth = rng.normal(size=3) * 1.5e8, r_sc + rng.normal(size=3) * 4e5
+        v_sc = rng.normal(size=3)
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        g = event_visibility(r_sc, v_sc, r_moon, r_sun, r_earth, u, 3.0)
+        for excl, k in ((17.5, 10.0), (35.0, 2.0), (60.0, 0.5)):
+            ref = event_visibility_smooth(r_sc, v_sc, r_moon, r_sun, r_earth, u, 3.0,
+                                          VisibilityRules(exclusion_deg=excl), sharpness=k)
+            got = jax.jit(lambda e: C.exclusion_weight(g["sun_angle"][None],
+                                                       g["earth_angle"][None], e, k))(excl)
+            np.testing.assert_allclose(got[0], ref["sun"] * ref["earth"], rtol=1e-12, atol=1e-300)
+
+
+def test_smooth_window_sums_to_the_length():
+    # Poisson summation: Σ_i σ((e - t_i)/τ) σ((t_i - s)/τ) over a grid of spacing Tc is
+    # (e - s)/Tc up to ~ (2π²τ/Tc)/sinh(2π²τ/Tc) (< 1e-15 for τ = 2 Tc) for a window far from
+    # the grid's ends and long against τ (the product of the two ramps differs from their
+    # difference by ~ (L/τ) e^(-L/τ) samples: 6e-12 at L = 30 τ); and d/dL of the sum is 1/Tc.
+    Tc, tau = 60.0, 120.0
+    t = (np.arange(2000) + 0.5) * Tc
+    for start, L in ((30_000.0, 10_800.0), (31_234.5, 7_200.0), (40_000.0, 3_661.0)):
+        total = float(jnp.sum(C.smooth_window(t, start, start + L, tau)))
+        assert abs(total - L / Tc) < 1e-9, (total, L / Tc)
+        dL = jax.grad(lambda L: jnp.sum(C.smooth_window(t, start, start + L, tau)))(L)
+        assert abs(float(dL) * Tc - 1.0) < 1e-9
+
+
+def test_error_paths():
+    with pytest.raises(ValueError, match="factor must be >= 1"):
+        C.extend_passes(DEFAULT_PASSES, factor=0.5)
+    with pytest.raises(ValueError, match="shorter than its nominal"):
+        C.extend_passes(DEFAULT_PASSES, length_s=3600.0)
+    with pytest.raises(ValueError, match="sharpness must be > 0"):
+        C.exclusion_weight(np.ones(2), np.ones(2), 17.5, sharpness=0.0)
+    with pytest.raises(ValueError, match="tau"):
+        C.smooth_window(np.ones(2), 0.0, 1.0, tau=-1.0)
+    w = C.PassWindows(np.zeros(4), np.zeros(4, int), np.array([0.0, 0.5, 1.0]), 0.0, 86400.0,
+                      np.zeros(3), np.full(3, 5 * 3600.0), np.array([3, 2, 3]) * 3600.0, 60.0,
+                      ("start", "middle", "end"), ("A", "B", "C"))
+    with pytest.raises(ValueError, match="one length per pass"):
+        C.check_lengths([3600.0, 3600.0], w)
+    with pytest.raises(ValueError, match="positive and finite"):
+        C.check_lengths([3600.0, -1.0, 3600.0], w)
+    with pytest.raises(ValueError, match="exceed the planned candidate windows"):
+        C.check_lengths([3600.0, 6 * 3600.0, 3600.0], w)
+    np.testing.assert_array_equal(C.check_lengths([1.0, 2.0, 3.0], w), [1.0, 2.0, 3.0])
+
+
+def test_monotone_violation_finds_an_increase():
+    s = np.add.outer(np.arange(4.0), np.arange(3.0))  # increasing along both axes
+    assert C.monotone_violation(s) == (-1.0, -1.0)
+    s[0, 1] = 10.0  # σ at the smaller noise larger than at the next: an increase of 10 - 2
+    assert C.monotone_violation(s)[0] == pytest.approx(8.0)
+
+
+# -- slow: one synthetic arc with candidate rows ------------------------------------------------
+@pytest.fixture(scope="module")
+def arc(eph):
+    import warnings
+
+    from lumiojax.frames import EarthOrientation
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # EOP predictions end before the arc: extrapolated
+        eo = EarthOrientation.build(eph.t_start, eph.t_stop)
+    setup = C.Setup(eph, eo, lumiojax.load_catalog(6.0))
+    cfg = C.QUICK_CONFIG
+    plan = C.plan(setup, None, config=cfg, rules=VisibilityRules(use_sun_earth=False),
+                  passes=C.extend_passes(DEFAULT_PASSES, factor=1.5))
+    J_full = arc_jacobians(plan, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=cfg)
+    J, dropped = C.drop_unused_columns(J_full)
+    windows = C.PassWindows.build(plan, J, DEFAULT_PASSES)
+    angles = C.event_angles(plan, setup.eph, setup.catalog)
+    return plan, J_full, J, dropped, windows, angles
+
+
+@pytest.mark.slow
+def test_dropping_unused_columns_changes_nothing(arc):
+    _, J_full, J, dropped, _, _ = arc
+    assert dropped and all(n.split(".")[0] in ("station", "trop_dry", "trop_wet", "iono_day",
+                                               "iono_night") for n in dropped)
+    a = np.asarray(ArcSensitivity(J_full)(1.0, 0.1))
+    b = np.asarray(ArcSensitivity(J)(1.0, 0.1))
+    np.testing.assert_allclose(b, a, rtol=1e-10)
+    g = jax.grad(lambda x: ArcSensitivity(J)(jnp.exp(x), 0.1)[1])(0.0)
+    assert np.isfinite(g)
+
+
+@pytest.mark.slow
+def test_gradients_match_central_differences(arc):
+    _, _, J, _, windows, angles = arc
+    m = C.SmoothArc(J, windows, angles, tau=120.0, sharpness=10.0)
+    # An exclusion angle with an event 0.3 deg inside it, so that its derivative is not ~0.
+    lowest = np.degrees(np.minimum(angles["sun_angle"], angles["earth_angle"]).min())
+    x0 = np.array([0.0, math.log(0.1), 3 * 3600.0, 2 * 3600.0, 3 * 3600.0, lowest + 0.3])
+    steps = np.array([1e-4, 1e-4, 0.1, 0.1, 0.1, 1e-4])
+    f = jax.jit(lambda x: m(x[0], x[1], x[2:5], x[5])[1:])
+    jac = np.asarray(jax.jit(jax.jacrev(lambda x: m(x[0], x[1], x[2:5], x[5])[1:]))(x0))
+    for i in range(6):
+        fd = C.central_difference(f, x0, i, steps[i])
+        rel = np.abs(jac[:, i] - fd) / np.abs(fd)
+        print(f"parameter {i}: autodiff {jac[:, i]}, FD {fd}, rel {rel}")
+        assert np.all(rel < RTOL_FD), (i, rel)
+
+
+@pytest.mark.slow
+def test_hard_windows_and_nominal_weights(arc):
+    # 0/1 windows of the planned lengths keep every candidate row; at the nominal lengths they
+    # keep exactly the nominal number of samples (3 h + 2 h + 3 h of 60-s counts).
+    _, _, J, _, windows, _ = arc
+    w = C.hard_row_weight(windows, windows.planned_length)
+    assert np.all(w[windows.pass_index >= 0] == 1.0)
+    w_nom = C.hard_row_weight(windows, [p[1] for p in DEFAULT_PASSES])
+    kept = np.sum(w_nom[windows.pass_index >= 0] == 1.0) // 2  # range = Doppler samples
+    assert kept == sum(int(p[1] / 60.0) for p in DEFAULT_PASSES)
+
+
+@pytest.mark.slow
+def test_heatmap_sweep_is_monotone(arc):
+    # The formal σ can only fall as a noise sigma falls (information only grows): checked on the
+    # heat map's whole range. The consider σ need not (more weight on rows whose errors carry
+    # consider parameters maps more of them into the state; heatmap.py finds small increases
+    # at ≲ 0.03 s and a few metres on cycle 12): checked over the paper's range.
+    _, J_full, _, _, _, _ = arc
+    noise, shape = np.geomspace(0.01, 30.0, 5), np.geomspace(0.001, 3.0, 5)
+    TT, SS = np.meshgrid(noise, shape, indexing="ij")
+    formal = sweep_arc(C.without_consider(J_full), TT.ravel(), SS.ravel()).reshape(5, 5, 3)
+    noise_p, shape_p = np.geomspace(0.1, 10.0, 4), np.geomspace(0.01, 1.0, 4)
+    TP, SP = np.meshgrid(noise_p, shape_p, indexing="ij")
+    consider = sweep_arc(J_full, TP.ravel(), SP.ravel()).reshape(4, 4, 3)
+    for k in range(3):
+        up_f, up_c = C.monotone_violation(formal[:, :, k]), C.monotone_violation(consider[:, :, k])
+        print(f"component {k}: largest increase as a sigma decreases: formal {up_f} km, "
+              f"consider (paper's range) {up_c} km")
+        assert max(up_f) <= 1e-12 and max(up_c) <= 1e-12
+    # the consider σ is never below the formal one; the occultations matter on this arc
+    formal_p = sweep_arc(C.without_consider(J_full), TP.ravel(), SP.ravel()).reshape(4, 4, 3)
+    assert np.all(consider >= formal_p * (1 - 1e-9))
+    assert np.all(formal[0, 0] < 0.9 * formal[-1, -1])
+    assert int(np.sum((J_full.kind == OCCULTATION) & J_full.mask)) > 0
