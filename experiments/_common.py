@@ -160,6 +160,22 @@ def richest(setup: Setup, among, progress: bool = True, **plan_kw) -> tuple[int,
     return best[0], best[1], counts
 
 
+def arc_parser(name: str, description: str, among) -> "argparse.ArgumentParser":
+    """The command-line options every experiment shares: ``--out`` (default
+    ``results/experiments/<name>``), ``--cycle``, ``--among`` (candidate cycles for the richest)
+    and ``--quick`` (the synthetic 3-day arc, degree 2/4 fields). Scripts add their own."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--out", type=Path, default=default_out(name))
+    ap.add_argument("--cycle", type=int, default=None,
+                    help="science cycle (default: the richest in occultations of --among)")
+    ap.add_argument("--among", type=str, default=",".join(map(str, among)))
+    ap.add_argument("--quick", action="store_true",
+                    help="synthetic 3-day arc, degree 2/4 fields (a few minutes)")
+    return ap
+
+
 def choose_arc(setup: Setup, args, **plan_kw) -> tuple[int | None, ArcPlan, dict]:
     """The arc the command line asks for: the synthetic one (``args.quick``), ``args.cycle``,
     or the richest of ``args.among`` (comma-separated cycle numbers). Keywords as `plan`.

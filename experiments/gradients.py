@@ -17,7 +17,6 @@
 # %%
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -41,13 +40,7 @@ RTOL = 1e-4
 
 
 def parse(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", type=Path, default=C.default_out("gradients"))
-    ap.add_argument("--cycle", type=int, default=None,
-                    help="science cycle (default: the richest in occultations of --among)")
-    ap.add_argument("--among", type=str, default=",".join(map(str, AMONG)))
-    ap.add_argument("--quick", action="store_true",
-                    help="synthetic 3-day arc, degree 2/4 fields (a few minutes)")
+    ap = C.arc_parser("gradients", __doc__, AMONG)
     ap.add_argument("--extend", type=float, default=1.5,
                     help="planned (candidate) pass length / nominal")
     ap.add_argument("--tau", type=float, default=120.0, help="window edge width [s]")

@@ -15,7 +15,6 @@
 # %%
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -34,12 +33,7 @@ PAPER_POINTS = ((0.1, 0.1), (1.0, 0.1), (10.0, 0.1), (1.0, 0.01), (1.0, 1.0))
 
 
 def parse(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", type=Path, default=C.default_out("heatmap"))
-    ap.add_argument("--cycle", type=int, default=None,
-                    help="science cycle (default: the richest in occultations of --among)")
-    ap.add_argument("--among", type=str, default=",".join(map(str, AMONG)))
-    ap.add_argument("--quick", action="store_true", help="synthetic 3-day arc, degree 2/4 fields")
+    ap = C.arc_parser("heatmap", __doc__, AMONG)
     ap.add_argument("--n", type=int, default=32, help="grid points per axis")
     ap.add_argument("--chunk", type=int, default=128, help="configurations per vmap call")
     return ap.parse_args(argv)

@@ -17,7 +17,6 @@
 # %%
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -38,12 +37,7 @@ AMONG = (1, 6, 12, 18)
 
 
 def parse(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", type=Path, default=C.default_out("tracking_trade"))
-    ap.add_argument("--cycle", type=int, default=None,
-                    help="science cycle (default: the richest in occultations of --among)")
-    ap.add_argument("--among", type=str, default=",".join(map(str, AMONG)))
-    ap.add_argument("--quick", action="store_true", help="synthetic 3-day arc, degree 2/4 fields")
+    ap = C.arc_parser("tracking_trade", __doc__, AMONG)
     ap.add_argument("--planned-hours", type=float, default=None,
                     help="longest candidate pass [h] (default: the total, 8 h)")
     ap.add_argument("--tau", type=float, default=120.0, help="window edge width [s]")
