@@ -557,6 +557,7 @@ class ArcSensitivity(eqx.Module):
         phi_all = np.asarray(columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(ci)))
         seen_c = seen[np.asarray(ci, dtype=int)] | np.any(phi_all != 0, axis=(0, 1))
         ci = np.asarray(ci, dtype=int)[seen_c]
+        phi_c = phi_all[:, :, seen_c]
         self.H = jnp.asarray(j.H)
         self.sigma_obs = jnp.asarray(j.sigma_obs)
         self.dEdt = jnp.asarray(j.dEdt)
@@ -567,7 +568,6 @@ class ArcSensitivity(eqx.Module):
         # Only consider parameters the dynamics sees (the GMs) have state partials; the others
         # (stars, stations, media, EOP) reach the state through the sensitivity alone, so their
         # zero columns are dropped from the mapping (exact, and most of its cost).
-        phi_c = np.asarray(columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(ci)))
         self.mapped_consider = tuple(int(k) for k in np.flatnonzero(np.any(phi_c != 0, axis=(0, 1))))
         self.phi_c = jnp.asarray(phi_c[:, :, list(self.mapped_consider)])
         self.ref = jnp.asarray(j.grid_states)
