@@ -12,8 +12,10 @@ y0 = k·(geocentric Moon state), k = 1 + 61350 km / |r_moon|.
 **Part 1, the same point-mass model on every side** (Earth central, Moon and Sun third bodies with
 their indirect terms, DE421 GMs): final state and the 6×6 state transition matrix (STM).
 
-- lumiojax: `propagate` (Dopri8, PID rtol = atol = 1e-12) with `jax.jacfwd` through the solve
-  (diffrax forward mode), Moon and Sun from `Ephemeris` (DE421 Chebyshev in JAX).
+- lumiojax: `state_transition` (Dopri8, PID rtol = atol = 1e-12): the variational equations,
+  the vector field's Jacobian by `jax.jacfwd` integrated with the state, Moon and Sun from
+  `Ephemeris` (DE421 Chebyshev in JAX); also `jax.jacfwd` through `propagate` (diffrax forward
+  mode), which gives the same STM (printed) at a higher cost.
 - scipy: `solve_ivp(method="DOP853", rtol=1e-12, atol=1e-12)` with a numpy right-hand side that
   calls jplephem for the Moon and Sun, and a central-difference STM (12 extra integrations).
 - heyoka (when importable; PyPI `heyoka`, Taylor method, tol = 1e-12) with its variational
@@ -26,8 +28,8 @@ their indirect terms, DE421 GMs): final state and the 6×6 state transition matr
 
 **Part 2, the full force model** (`Dynamics.lumio`: Earth and Moon fields to degree/order 20,
 Sun and planets, 1PN, SRP with shadows, 45 stochastic 8-h batches): states at four epochs and the
-full Jacobian (y0 6 + srp_scale 1 + stochastic 135 + the 10 GMs = 152 columns), the function that
-`lumiojax.propagation.state_jacobian` jits, compiled once and then timed. No other tool here has
+full Jacobian (y0 6 + srp_scale 1 + stochastic 135 + the 10 GMs = 152 columns) with
+`lumiojax.propagation.state_jacobian` (variational equations), compiled once and then timed. No other tool here has
 this model, so it is set against the point-mass model of Part 1 with the GM columns: lumiojax
 (6 + 3 columns), heyoka variational equations (6 + 3 columns) and scipy central differences, whose
 cost is 1 + 2·P integrations for P columns, measured per integration and scaled to P = 152.
@@ -50,7 +52,6 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.flatten_util import ravel_pytree
 from jplephem.spk import SPK
 from scipy.integrate import solve_ivp
 
@@ -58,7 +59,7 @@ import lumiojax  # noqa: F401  (turns on float64 before any array is made)
 from lumiojax import constants
 from lumiojax.dynamics import Dynamics
 from lumiojax.ephemeris import Ephemeris, default_kernel_path
-from lumiojax.propagation import propagate
+from lumiojax.propagation import propagate, propagate_states, state_jacobian, state_transition
 from lumiojax.time import tdb
 
 DAY = 86400.0
@@ -198,21 +199,22 @@ class Heyoka:
 # -- lumiojax -------------------------------------------------------------------------------------
 
 
-def lumiojax_jacobian_fn(dyn: Dynamics, y0, t0, t1, ts, params, wrt, **propagate_kwargs):
-    """The function `state_jacobian` jits, as a jitted callable of the flat vector, and that vector.
+def lumiojax_jacobian(dyn: Dynamics, y0, t0, t1, ts, params, wrt, **kwargs):
+    """`state_jacobian` as a callable, and its compile time [s] (first call minus a second).
 
-    (`state_jacobian` jits a fresh closure on every call, so calling it twice compiles twice; the
-    benchmark builds the same function once and reuses the compiled executable.)
+    `state_jacobian` compiles once per shapes (a module-level `eqx.filter_jit`), so the first
+    call holds the compilation and later calls reuse it.
     """
-    free = (jnp.asarray(y0, dtype=float), {k: params[k] for k in wrt})
-    fixed = {k: v for k, v in params.items() if k not in wrt}
-    flat, unravel = ravel_pytree(free)
 
-    def f(x):
-        y, sub = unravel(x)
-        return propagate(dyn, y, t0, t1, {**fixed, **sub}, **propagate_kwargs).states(ts)
+    def fn():
+        return jax.block_until_ready(state_jacobian(dyn, y0, t0, t1, ts, params, wrt=wrt, **kwargs))
 
-    return jax.jit(lambda x: (f(x), jax.jacfwd(f)(x))), flat
+    t = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    out = fn()
+    return fn, first - (time.perf_counter() - t), out
 
 
 def compiled(fn, *args):
@@ -232,8 +234,8 @@ def main():
                     help="Part 1 only, fewer repeats, scipy's STM time scaled from one integration")
     ap.add_argument("--degree", type=int, default=20, help="Part 2: degree/order of both fields")
     ap.add_argument("--max-steps", type=int, default=None,
-                    help="Part 2: propagate's max_steps (sizes the dense-output buffer, whose "
-                    "tangents dominate the Jacobian's cost); default: propagate's own")
+                    help="Part 2: max_steps of the solves (the dense propagation row keeps a "
+                    "buffer of that many steps); default: propagate's own")
     ap.add_argument("--heyoka-noncompact", action="store_true",
                     help="also time heyoka with compact_mode=False (faster run, compile takes minutes)")
     ap.add_argument("--repeats", type=int, default=None, help="timed repeats (best is reported)")
@@ -271,11 +273,15 @@ def main():
         return propagate(pm, y, t0, t1, p_pm).solution.ys[-1]
 
     prop_c, prop_compile = compiled(final, y0j)
-    stm_c, stm_compile = compiled(lambda y: (final(y), jax.jacfwd(final)(y)), y0j)
+    jfwd_c, jfwd_compile = compiled(lambda y: (final(y), jax.jacfwd(final)(y)), y0j)
+    # The library's STM: variational equations (lumiojax.propagation.state_transition).
+    stm_c, stm_compile = compiled(lambda y: state_transition(pm, y, t0, t1, p_pm), y0j)
     steps = int(jax.jit(lambda y: propagate(pm, y, t0, t1, p_pm).num_steps)(y0j))
     yj, Pj = (np.asarray(a) for a in jax.block_until_ready(stm_c(y0j)))
     t_prop = best_of(lambda: jax.block_until_ready(prop_c(y0j)), rep)
     t_stm = best_of(lambda: jax.block_until_ready(stm_c(y0j)), rep)
+    t_jfwd = best_of(lambda: jax.block_until_ready(jfwd_c(y0j)), rep)
+    Pf = np.asarray(jfwd_c(y0j)[1])
 
     ys, nfev = sp.final_state(y0, t0, t1)
     t_sp_one = best_of(lambda: sp.final_state(y0, t0, t1), 2)
@@ -288,9 +294,11 @@ def main():
 
     print(f"  {'method':<52}{'time [ms]':>12}")
     row("lumiojax compile: propagation", prop_compile)
-    row("lumiojax compile: propagation + jacfwd STM", stm_compile)
+    row("lumiojax compile: propagation + STM, variational", stm_compile)
+    row("lumiojax compile: propagation + STM, jacfwd through the solve", jfwd_compile)
     row("lumiojax propagation", t_prop, f"({steps} steps)")
-    row("lumiojax propagation + 6x6 STM (jacfwd)", t_stm)
+    row("lumiojax state + 6x6 STM, variational (state_transition)", t_stm)
+    row("lumiojax state + 6x6 STM, jax.jacfwd through the solve", t_jfwd)
     row("scipy DOP853 + jplephem, one integration", t_sp_one, f"({nfev} rhs calls)")
     row("scipy DOP853 + jplephem, state + central-diff STM (13 int.)", t_sp_stm,
         "(one integration x 13)" if args.quick else "(one run)")
@@ -310,6 +318,8 @@ def main():
         hy_note = f"(heyoka measured, compact_mode={cm_best})"
     print("  checks:")
     print(f"    |r_lumiojax - r_scipy| at t1 = {1e3 * np.linalg.norm(yj[:3] - ys[:3]):.3g} m")
+    print(f"    variational vs jacfwd STM: max |dSTM|/max|STM| = "
+          f"{np.abs(Pj - Pf).max() / np.abs(Pf).max():.2e}")
     if Ps is not None:
         print(f"    max |STM_lumiojax - STM_fd| / max|STM| = "
               f"{np.abs(Pj - Ps).max() / np.abs(Pj).max():.2e} (finite-difference error)")
@@ -336,12 +346,12 @@ def main():
     p_full = full.default_params()
     wrt = ["gm", "srp_scale", "stochastic"]
     kw = {} if args.max_steps is None else {"max_steps": args.max_steps}
-    jac_fn, flat = lumiojax_jacobian_fn(full, y0, t0, t1, ts, p_full, wrt, **kw)
-    jac_c, jac_compile = compiled(jac_fn, flat)
-    ncols = flat.size
+    jac_fn, jac_compile, (_, J_full, names_full) = lumiojax_jacobian(
+        full, y0, t0, t1, ts, p_full, wrt, **kw)
+    ncols = len(names_full)
     steps_full = int(jax.jit(lambda y: propagate(full, y, t0, t1, p_full).num_steps)(y0j))
     # The compiled executable's first call is already a clean run (tens of seconds): best of 2.
-    t_full = best_of(lambda: jax.block_until_ready(jac_c(flat)), 2)
+    t_full = best_of(jac_fn, 2)
     fprop_c, fprop_compile = compiled(
         lambda y: propagate(full, y, t0, t1, p_full, **kw).states(ts), y0j
     )
@@ -349,10 +359,8 @@ def main():
     t_fprop = best_of(lambda: jax.block_until_ready(fprop_c(y0j)), 3)
 
     # The point-mass model with its GM columns (6 + 3), on every side.
-    jac_pm, flat_pm = lumiojax_jacobian_fn(pm, y0, t0, t1, ts[-1:], p_pm, ["gm"], **kw)
-    jac_pm_c, jac_pm_compile = compiled(jac_pm, flat_pm)
-    jax.block_until_ready(jac_pm_c(flat_pm))
-    t_pm9 = best_of(lambda: jax.block_until_ready(jac_pm_c(flat_pm)), rep)
+    jac_pm, jac_pm_compile, _ = lumiojax_jacobian(pm, y0, t0, t1, ts[-1:], p_pm, ["gm"], **kw)
+    t_pm9 = best_of(jac_pm, rep)
     t_sp9 = t_sp_one * (1 + 2 * 9)
     t_sp_scaled = t_sp_one * (1 + 2 * ncols)
 

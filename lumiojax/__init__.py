@@ -27,6 +27,7 @@ def __getattr__(name):
         "Dynamics": ("dynamics", "Dynamics"),
         "propagate": ("propagation", "propagate"),
         "Trajectory": ("propagation", "Trajectory"),
+        "propagate_states": ("propagation", "propagate_states"),
         "state_jacobian": ("propagation", "state_jacobian"),
         "stars": ("stars", None),
         "Catalog": ("stars", "Catalog"),

@@ -5,7 +5,9 @@ step-size control, told about the stochastic-batch edges (``jump_ts``) so no ste
 discontinuity of the vector field, and dense output so the state is available at any epoch.
 Differentiation through the solve uses forward mode (``diffrax.ForwardMode``): Jacobians have
 ~10–200 columns and are taken with `jax.jacfwd`, for which forward mode is both exact (it
-differentiates the discrete solver) and cheapest.
+differentiates the discrete solver) and cheapest. `state_jacobian` integrates the same
+derivative as variational equations (the Jacobian of the vector field by `jax.jacfwd`, the
+state's steps), which avoids pushing every column through the solver's machinery.
 """
 
 from __future__ import annotations
@@ -18,11 +20,20 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
+import optimistix as optx
 from jaxtyping import Array, Float
 
+from . import _checks
 from .dynamics import Dynamics, Params
 
-__all__ = ["Trajectory", "propagate", "state_jacobian", "flatten_names"]
+__all__ = [
+    "Trajectory",
+    "propagate",
+    "propagate_states",
+    "state_jacobian",
+    "state_transition",
+    "flatten_names",
+]
 
 
 class Trajectory(eqx.Module):
@@ -106,10 +117,21 @@ def propagate(
 
     A `Trajectory`.
     """
+    sol = _solve(dynamics, y0, t0, t1, params, dfx.SaveAt(dense=True, t1=True), rtol=rtol,
+                 atol=atol, dt0=dt0, max_steps=max_steps, solver=solver, throw=throw)
+    return Trajectory(jnp.asarray(t0, dtype=float), jnp.asarray(t1, dtype=float), sol)
+
+
+def _solve(dynamics, y0, t0, t1, params, saveat, *, rtol, atol, dt0, max_steps, solver, throw):
+    # The one diffeqsolve behind `propagate` and `propagate_states`, with their input checks and
+    # their errors for an exhausted step budget or a non-finite state.
     params = dynamics.default_params() if params is None else params
-    y0 = jnp.asarray(y0, dtype=float)
-    if y0.shape != (6,):
-        raise ValueError(f"y0 must be one (6,) state (km, km/s), got shape {y0.shape}; use jax.vmap")
+    augmented = isinstance(y0, tuple)  # (state, tangent) of the variational equations
+    state0 = jnp.asarray(y0[0] if augmented else y0, dtype=float)
+    if state0.shape != (6,):
+        raise ValueError(
+            f"y0 must be one (6,) state (km, km/s), got shape {state0.shape}; use jax.vmap"
+        )
     if isinstance(t0, (int, float)) and isinstance(t1, (int, float)) and not t1 > t0:
         raise ValueError(f"t1 ({t1}) must be after t0 ({t0}): lumiojax propagates forward in time")
     jump_ts = dynamics.jump_ts
@@ -117,24 +139,18 @@ def propagate(
         rtol=rtol,
         atol=atol,
         jump_ts=None if jump_ts is None else jnp.asarray(jump_ts),
+        # The error of the state alone sets the steps (the tangent rides along).
+        norm=(lambda err: optx.rms_norm(err[0])) if augmented else optx.rms_norm,
     )
-    y0 = eqx.error_if(y0, ~jnp.all(jnp.isfinite(y0)), "initial state y0 is not finite")
-    sol = dfx.diffeqsolve(
-        dfx.ODETerm(lambda t, y, p: dynamics(t, y, p)),
-        dfx.Dopri8() if solver is None else solver,
-        t0=t0,
-        t1=t1,
-        dt0=dt0,
-        y0=y0,
-        args=params,
-        saveat=dfx.SaveAt(dense=True, t1=True),
-        stepsize_controller=controller,
-        max_steps=max_steps,
-        adjoint=dfx.ForwardMode(),
-        throw=False,
-    )
+    state0 = eqx.error_if(state0, ~jnp.all(jnp.isfinite(state0)), "initial state y0 is not finite")
+    state0 = _check_tables(dynamics, state0, t0, t1)
+    y0 = (state0, y0[1]) if augmented else state0
+    # Every stage lies in [t0, t1], checked above: the vector field is traced without its
+    # per-call checks (see lumiojax._checks).
+    with _checks.unchecked():
+        sol = _diffeqsolve(dynamics, y0, t0, t1, params, saveat, controller, dt0, max_steps, solver)
     if throw:
-        bad = ~jnp.all(jnp.isfinite(sol.ys))
+        bad = ~jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jtu.tree_leaves(sol.ys)]))
         sol = eqx.error_if(
             sol,
             sol.result == dfx.RESULTS.max_steps_reached,
@@ -148,7 +164,156 @@ def propagate(
             "propagation failed: the state became non-finite or the solver stopped (step size "
             "underflow); check the initial state and parameters",
         )
-    return Trajectory(jnp.asarray(t0, dtype=float), jnp.asarray(t1, dtype=float), sol)
+    return sol
+
+
+def _diffeqsolve(field, y0, t0, t1, params, saveat, controller, dt0, max_steps, solver):
+    return dfx.diffeqsolve(
+        dfx.ODETerm(lambda t, y, p: field(t, y, p)),
+        dfx.Dopri8() if solver is None else solver,
+        t0=t0,
+        t1=t1,
+        dt0=dt0,
+        y0=y0,
+        args=params,
+        saveat=saveat,
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        adjoint=dfx.ForwardMode(),
+        throw=False,
+    )
+
+
+def _check_tables(field, x, t0, t1):
+    # The arc [t0, t1] inside the ephemeris window and the Earth-orientation span, once.
+    dyn = getattr(field, "dynamics", field)
+    eph = dyn.ephemeris
+    bad = (t0 < eph.t_start) | (t1 > eph.t_stop) | ~jnp.isfinite(t0) | ~jnp.isfinite(t1)
+    x = eqx.error_if(x, bad, "the propagation arc [t0, t1] reaches outside the ephemeris: "
+                     + eph._window_message)
+    eo = dyn.earth_orientation
+    if eo is not None:
+        x = eqx.error_if(
+            x, (t0 < eo.t_start) | (t1 > eo.t_stop),
+            f"the propagation arc [t0, t1] reaches outside the EarthOrientation span "
+            f"[{eo.t_start:.1f}, {eo.t_stop:.1f}] s TDB; rebuild it with "
+            "EarthOrientation.build(t_start, t_stop) covering the arc",
+        )
+    return x
+
+
+def propagate_states(
+    dynamics: Dynamics,
+    y0: Float[Array, "6"],
+    t0: float,
+    ts: Float[Array, " n"],
+    params: Params | None = None,
+    *,
+    rtol: float = 1e-12,
+    atol: float = 1e-12,
+    dt0: float | None = 60.0,
+    max_steps: int = 4096,
+    solver: dfx.AbstractSolver | None = None,
+    throw: bool = True,
+) -> Float[Array, "n 6"]:
+    r"""The states at epochs `ts` only, without dense output: the fast path for Jacobians.
+
+    The same solve as `propagate` from `t0` to ``ts[-1]`` (same solver, step control and jump
+    times, so the same steps), saving the state at each epoch (``diffrax.SaveAt(ts=...)``; the
+    solver interpolates inside the step that contains it). Nothing of size `max_steps` is kept,
+    so under `jax.jacfwd` the cost does not grow with the step budget (a dense `Trajectory`
+    keeps `max_steps` steps of interpolation coefficients for every Jacobian column).
+
+    **Arguments:**
+
+    - `dynamics`, `y0`, `t0`, `params`, `rtol`, `atol`, `dt0`, `max_steps`, `solver`, `throw`:
+      as `propagate`.
+    - `ts`: epochs [TDB s], non-decreasing, in ``[t0, ts[-1]]``.
+
+    **Returns:**
+
+    States (n, 6) [km, km/s], geocentric ICRF.
+    """
+    ts = jnp.asarray(ts, dtype=float)
+    if ts.ndim != 1 or ts.size == 0:
+        raise ValueError(f"ts must be a non-empty 1-D array of epochs, got shape {ts.shape}")
+    if not isinstance(ts, jax.core.Tracer):
+        tn = np.asarray(ts)
+        if np.any(np.diff(tn) < 0):
+            raise ValueError("ts must be non-decreasing (sort the epochs and reorder the result)")
+        if isinstance(t0, (int, float, np.floating)) and tn[0] < t0:
+            raise ValueError(f"ts starts at {tn[0]}, before t0 = {t0}: lumiojax propagates forward")
+    sol = _solve(dynamics, y0, t0, ts[-1], params, dfx.SaveAt(ts=ts), rtol=rtol, atol=atol,
+                 dt0=dt0, max_steps=max_steps, solver=solver, throw=throw)
+    return sol.ys
+
+
+class _Variational(eqx.Module):
+    # ẏ = f(t, y, p),  Φ̇ = A Φ + [0 | B],  A = ∂f/∂y (6x6), B = ∂f/∂p (6 x n_p): the state and
+    # its Jacobian Φ = ∂y/∂(y0, p) integrated together. A and B are taken by jax.jacfwd of the
+    # vector field, separately, so the 20x20 fields are linearised in 6 directions per stage
+    # and not once per Jacobian column.
+    dynamics: Dynamics
+    fixed: dict
+    unravel: callable = eqx.field(static=True)
+
+    @property
+    def jump_ts(self):
+        return self.dynamics.jump_ts
+
+    def __call__(self, t, z, xp):
+        y, phi = z
+        f = lambda yy, q: self.dynamics(t, yy, {**self.fixed, **self.unravel(q)})
+        A, fy = jax.jacfwd(lambda yy: _twice(f(yy, xp)), has_aux=True)(y)
+        dphi = A @ phi
+        if xp.size:  # static: the parameter columns
+            dphi = dphi.at[:, 6:].add(jax.jacfwd(lambda q: f(y, q))(xp))
+        return fy, dphi
+
+
+def _twice(x):
+    return x, x
+
+
+def state_transition(
+    dynamics: Dynamics,
+    y0: Float[Array, "6"],
+    t0: Float[Array, ""],
+    t1: Float[Array, ""],
+    params: Params | None = None,
+    *,
+    rtol: float = 1e-12,
+    atol: float = 1e-12,
+    dt0: float | None = 60.0,
+    max_steps: int = 4096,
+    throw: bool = True,
+) -> tuple[Float[Array, "6"], Float[Array, "6 6"]]:
+    r"""The end state $y(t_1)$ and the state transition matrix $\Phi(t_1, t_0)$.
+
+    $\Phi(t_1, t_0) = \partial y(t_1)/\partial y_0$.
+
+    The variational equations of `state_jacobian` with respect to the initial state only (one
+    solve; the same steps as `propagate_states`).
+
+    **Arguments:** as `propagate_states`; with ``throw=False`` a failed solve returns NaN
+    instead of raising (for vmapped segments, e.g. multiple shooting).
+
+    **Returns:**
+
+    ``(y1 (6,), stm (6, 6))`` [km, km/s].
+    """
+    from jax.flatten_util import ravel_pytree
+
+    params = dynamics.default_params() if params is None else params
+    xp, unravel = ravel_pytree({})
+    z0 = (jnp.asarray(y0, dtype=float), jnp.eye(6))
+    sol = _solve(_Variational(dynamics, params, unravel), z0, t0, t1, xp, dfx.SaveAt(t1=True),
+                 rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps, solver=None, throw=throw)
+    y1, stm = sol.ys[0][-1], sol.ys[1][-1]
+    if not throw:
+        ok = sol.result == dfx.RESULTS.successful
+        y1, stm = jnp.where(ok, y1, jnp.nan), jnp.where(ok, stm, jnp.nan)
+    return y1, stm
 
 
 def flatten_names(tree, prefix: str = "") -> list[str]:
@@ -190,6 +355,16 @@ def state_jacobian(
 ) -> tuple[Float[Array, "n 6"], Float[Array, "n 6 p"], list[str]]:
     r"""States at epochs `ts` and their Jacobian $\partial x(t_i)/\partial p$, with column names.
 
+    Computed as the variational equations of the solve: the state and
+    $\Phi = \partial y/\partial(y_0, p)$ integrated together,
+    $\dot\Phi = A\Phi + [0\,|\,B]$, with $A = \partial f/\partial y$ and
+    $B = \partial f/\partial p$ of the vector field by `jax.jacfwd` at every stage and the step
+    size set by the state's error alone. For the same steps this is the forward-mode derivative
+    of the discrete solution (`jax.jacfwd` through `propagate_states` gives the same numbers, to
+    rounding: `tests/test_dynamics.py`), but the force model is linearised in 6 + n_p directions
+    once per stage instead of carrying every column through the solver, ~2x faster on point
+    masses and far more with the 20x20 fields (`benchmarks/bench_propagation.py`).
+
     The differentiated vector is ``(y0, {k: params[k] for k in wrt})`` flattened with
     `jax.flatten_util.ravel_pytree`; its column names are ``y0[0]…y0[5]`` followed by e.g.
     ``gm.moon``, ``srp_scale``, ``stochastic[k,j]`` (dict keys in sorted order).
@@ -199,28 +374,41 @@ def state_jacobian(
     - `dynamics`, `y0`, `t0`, `t1`, `params`: as `propagate`.
     - `ts`: epochs [TDB s] at which states are wanted.
     - `wrt`: top-level keys of `params` to differentiate (default: all except field coefficients).
-    - `propagate_kwargs`: passed to `propagate`.
+    - `propagate_kwargs`: passed to `propagate_states` (`rtol`, `atol`, `max_steps`, ...).
 
     **Returns:**
 
     `(states (n, 6), jacobian (n, 6, p), names (p,))`.
     """
-    from jax.flatten_util import ravel_pytree
-
     if wrt is None:
         wrt = [k for k in params if not k.endswith(("_C", "_S"))]
     missing = [k for k in wrt if k not in params]
     if missing:
-        raise ValueError(f"cannot differentiate with respect to {missing}: params has {list(params)}")
+        raise ValueError(
+            f"cannot differentiate with respect to {missing}: params has {list(params)}"
+        )
     # A tuple keeps the initial state's six columns first (a dict would sort "y0" last).
     free = (jnp.asarray(y0, dtype=float), {k: params[k] for k in wrt})
     fixed = {k: v for k, v in params.items() if k not in wrt}
-    flat, unravel = ravel_pytree(free)
     ts = jnp.asarray(ts, dtype=float)
-
-    def f(x):
-        y, sub = unravel(x)
-        return propagate(dynamics, y, t0, t1, {**fixed, **sub}, **propagate_kwargs).states(ts)
-
-    states, jac = jax.jit(lambda x: (f(x), jax.jacfwd(f)(x)))(flat)
+    if not isinstance(ts, jax.core.Tracer) and isinstance(t1, (int, float, np.floating)):
+        if np.any(np.asarray(ts) > t1):
+            raise ValueError(f"every epoch of ts must be <= t1 = {t1}")
+    states, jac = _state_jacobian(dynamics, free, fixed, jnp.asarray(t0, dtype=float), ts,
+                                  propagate_kwargs)
     return states, jac, flatten_names({"y0": free[0]}) + flatten_names(free[1])
+
+
+@eqx.filter_jit
+def _state_jacobian(dynamics, free, fixed, t0, ts, propagate_kwargs):
+    # Module level, so repeated calls with the same shapes reuse one compilation.
+    from jax.flatten_util import ravel_pytree
+
+    y0, sub = free
+    xp, unravel = ravel_pytree(sub)
+    phi0 = jnp.eye(6, 6 + xp.size)
+    opts = {"rtol": 1e-12, "atol": 1e-12, "dt0": 60.0, "max_steps": 4096, "solver": None,
+            "throw": True, **propagate_kwargs}
+    sol = _solve(_Variational(dynamics, fixed, unravel), (y0, phi0), t0, ts[-1], xp,
+                 dfx.SaveAt(ts=ts), **opts)
+    return sol.ys

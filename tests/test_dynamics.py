@@ -11,7 +11,7 @@ import lumiojax as lj
 from lumiojax import constants
 from lumiojax.dynamics import PLANETS, Dynamics
 from lumiojax.ephemeris import default_kernel_path
-from lumiojax.propagation import flatten_names, propagate, state_jacobian
+from lumiojax.propagation import flatten_names, propagate, propagate_states, state_jacobian
 
 DAY = constants.DAY
 T0 = lj.time.tdb("2028-01-01T00:00:00")
@@ -70,6 +70,11 @@ def test_point_mass_vs_scipy_dop853(pm_dyn, y0_eml2):
     err_km = np.max(np.linalg.norm(ours[:, :3] - theirs[:, :3], axis=1))
     print(f"max position difference vs scipy DOP853 over 15 d: {err_km * 1e3:.3e} m")
     assert err_km < 1e-3  # < 1 m
+    # The states-only path (no dense output; what the Jacobians use) against the same reference.
+    only = np.asarray(jax.jit(lambda y: propagate_states(pm_dyn, y, T0, ts))(y0_eml2))
+    err_only = np.max(np.linalg.norm(only[:, :3] - theirs[:, :3], axis=1))
+    print(f"propagate_states vs scipy DOP853: {err_only * 1e3:.3e} m")
+    assert err_only < 1e-3
 
 
 def test_relativity_and_force_terms_magnitudes(eph, y0_eml2):
@@ -155,6 +160,19 @@ def test_errors(eph, y0_eml2):
         Dynamics(eph, earth_field=lj.GravityField.earth(degree=4))
     with pytest.raises(ValueError, match="strictly increasing"):
         Dynamics(eph, stochastic_edges=[T0, T0])
+    with pytest.raises(Exception, match="reaches outside the ephemeris"):
+        jax.block_until_ready(
+            propagate(dyn, y0_eml2, eph.t_stop - DAY, eph.t_stop + DAY).solution.ys
+        )
+    with pytest.raises(ValueError, match="non-decreasing"):
+        propagate_states(dyn, y0_eml2, T0, jnp.array([T0 + DAY, T0 + 0.5 * DAY]))
+    with pytest.raises(ValueError, match="before t0"):
+        propagate_states(dyn, y0_eml2, T0, jnp.array([T0 - 1.0, T0 + DAY]))
+    with pytest.raises(ValueError, match="non-empty 1-D"):
+        propagate_states(dyn, y0_eml2, T0, jnp.zeros((0,)))
+    with pytest.raises(ValueError, match="<= t1"):
+        state_jacobian(dyn, y0_eml2, T0, T0 + DAY, jnp.array([T0 + 2 * DAY]), dyn.default_params(),
+                       wrt=["gm"])
     with pytest.raises(ValueError, match="cannot differentiate"):
         state_jacobian(dyn, y0_eml2, T0, T0 + DAY, jnp.array([T0]), dyn.default_params(), wrt=["srp"])
 
@@ -184,3 +202,27 @@ def test_padded_batches(eph, y0_eml2):
     fd = (np.asarray(fj(1e-9)) - np.asarray(fj(-1e-9))) / 2e-9
     print(f"padded batch partials vs central differences: {np.abs(ad / fd - 1).max():.1e}")
     np.testing.assert_allclose(ad, fd, rtol=1e-6)
+
+
+def test_variational_equals_forward_mode_through_the_solve(eph, y0_eml2):
+    # state_jacobian integrates variational equations; jax.jacfwd through the plain solve
+    # (diffrax forward mode) differentiates the same discrete steps: the two agree to rounding.
+    from jax.flatten_util import ravel_pytree
+
+    dyn = Dynamics.lumio(eph, t0=T0, t1=T0 + 2 * DAY, degree_earth=4, degree_moon=4)
+    p = dyn.default_params()
+    ts = jnp.array([T0 + 0.3 * DAY, T0 + 2 * DAY])
+    wrt = ["gm", "srp_scale", "stochastic"]
+    states, jac, _ = state_jacobian(dyn, y0_eml2, T0, T0 + 2 * DAY, ts, p, wrt=wrt)
+    free = (y0_eml2, {k: p[k] for k in wrt})
+    flat, unravel = ravel_pytree(free)
+
+    def f(x):
+        y, sub = unravel(x)
+        return propagate_states(dyn, y, T0, ts, {**p, **sub})
+
+    ref = jax.jit(jax.jacfwd(f))(flat)
+    rel = float(jnp.max(jnp.abs(jac - ref) / (jnp.max(jnp.abs(ref), axis=(0, 1)) + 1e-300)))
+    print(f"variational vs jacfwd through the solve: max column-relative difference {rel:.2e}")
+    assert rel < 1e-9
+    np.testing.assert_allclose(np.asarray(states), np.asarray(jax.jit(f)(flat)), rtol=1e-12, atol=1e-6)

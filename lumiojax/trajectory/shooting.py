@@ -18,8 +18,10 @@ Jacobian), which keeps the solution next to the CR3BP seed. From the distant CR3
 iteration is damped (`optx.LevenbergMarquardt`); from a close guess plain `optx.GaussNewton`.
 
 **Jacobian.** $\\partial d/\\partial x$ is block bidiagonal, $[\\ldots, S Φ_k S^{-1}, -I, \\ldots]$,
-with the segment state transition matrices $Φ_k = \\partial\\varphi_k/\\partial x_k$ from
-`jax.jacfwd` through diffrax (forward mode), vmapped over segments. A `jax.custom_jvp` on the defect function states
+with the segment state transition matrices $Φ_k = \\partial\\varphi_k/\\partial x_k$ from the
+variational equations (`lumiojax.propagation.state_transition`: the vector field's Jacobian by
+`jax.jacfwd`, integrated with the state), vmapped over segments. A `jax.custom_jvp` on the
+defect function states
 that structure, so optimistix's linearisation costs one 6-column forward pass per segment rather
 than one pass per unknown.
 """
@@ -37,6 +39,8 @@ from jaxtyping import Array, Float
 
 from ..dynamics import Dynamics, Params
 from ..ephemeris import Ephemeris
+from ..propagation import _solve as _integrate
+from ..propagation import state_transition
 from .cr3bp import TIME_UNIT
 from .halo import HaloOrbit, rotating_to_inertial
 
@@ -126,20 +130,8 @@ def segment_flow(
 
     The state at `t1` [km, km/s]; NaN if the step budget ran out (the shooting then fails loudly).
     """
-    sol = dfx.diffeqsolve(
-        dfx.ODETerm(lambda t, y, p: dynamics(t, y, p)),
-        dfx.Dopri8(),
-        t0=t0,
-        t1=t1,
-        dt0=60.0,
-        y0=y0,
-        args=params,
-        saveat=dfx.SaveAt(t1=True),
-        stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol),
-        adjoint=dfx.ForwardMode(),
-        max_steps=max_steps,
-        throw=False,
-    )
+    sol = _integrate(dynamics, y0, t0, t1, params, dfx.SaveAt(t1=True), rtol=rtol, atol=atol,
+                     dt0=60.0, max_steps=max_steps, solver=None, throw=False)
     ok = sol.result == dfx.RESULTS.successful
     return jnp.where(ok, sol.ys[-1], jnp.nan)
 
@@ -216,13 +208,8 @@ def _defect_function(dynamics, params, tas, tbs, flow_kwargs):
         return segment_flow(dynamics, y, a, b, params, **flow_kwargs)
 
     def flow_and_stm(y, a, b):
-        # has_aux returns the primal end state from the same forward pass as the STM (one solve).
-        def twice(yy):
-            end = flow(yy, a, b)
-            return end, end
-
-        stm, end = jax.jacfwd(twice, has_aux=True)(y)
-        return end, stm
+        # Variational equations: the end state and the STM from one solve.
+        return state_transition(dynamics, y, a, b, params, throw=False, **flow_kwargs)
 
     @jax.custom_jvp
     def defects(z):
