@@ -251,6 +251,8 @@ def test_error_paths(short_ref, tmp_path):
         cache_path({"min_gap_days": -1.0})
     with pytest.raises(ValueError, match="family must be"):
         cache_path({"family": "east"})
+    with pytest.raises(ValueError, match="presolve_tol must be in"):
+        cache_path({"presolve_tol": 1e-6})
     with pytest.raises(ValueError, match="'srp' must be bool"):
         cache_path({"srp": "yes"})
     with pytest.raises(ValueError, match="outside the reference span"):
