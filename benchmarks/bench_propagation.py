@@ -240,7 +240,7 @@ def main():
                     help="also time heyoka with compact_mode=False (faster run, compile takes minutes)")
     ap.add_argument("--repeats", type=int, default=None, help="timed repeats (best is reported)")
     args = ap.parse_args()
-    rep = args.repeats or (3 if args.quick else 7)
+    rep = args.repeats or 10
 
     print(f"jax {jax.__version__}, devices: {jax.devices()}, {platform.processor() or platform.machine()},"
           f" {os.cpu_count()} CPUs; {load()}")

@@ -235,6 +235,12 @@ class Dynamics(eqx.Module):
         return p
 
     @property
+    def velocity_dependent(self) -> bool:
+        """Whether any configured acceleration depends on the velocity (only the 1PN terms do:
+        gravity, SRP, the attitude law and the stochastic terms depend on position and time)."""
+        return self.relativity
+
+    @property
     def jump_ts(self) -> Float[Array, " n+1"] | None:
         """Epochs where the vector field jumps (stochastic batch edges), for the step controller."""
         return self.stochastic_edges

@@ -140,15 +140,30 @@ def _solve(dynamics, y0, t0, t1, params, saveat, *, rtol, atol, dt0, max_steps, 
         atol=atol,
         jump_ts=None if jump_ts is None else jnp.asarray(jump_ts),
         # The error of the state alone sets the steps (the tangent rides along).
-        norm=(lambda err: optx.rms_norm(err[0])) if augmented else optx.rms_norm,
+        norm=(lambda err: optx.rms_norm(err[:6])) if augmented else optx.rms_norm,
     )
     state0 = eqx.error_if(state0, ~jnp.all(jnp.isfinite(state0)), "initial state y0 is not finite")
     state0 = _check_tables(dynamics, state0, t0, t1)
-    y0 = (state0, y0[1]) if augmented else state0
+    field = dynamics
+    if augmented:
+        # (y, Φ) packed into one vector: the solver's per-leaf work (stage sums, error
+        # estimate, interpolation) is then done once per step, not once per leaf.
+        n_cols = y0[1].shape[1]
+        y0 = jnp.concatenate([state0, jnp.ravel(y0[1])])
+
+        def field(t, z, args):
+            dy, dphi = dynamics(t, (z[:6], z[6:].reshape(6, n_cols)), args)
+            return jnp.concatenate([dy, jnp.ravel(dphi)])
+    else:
+        y0 = state0
     # Every stage lies in [t0, t1], checked above: the vector field is traced without its
     # per-call checks (see lumiojax._checks).
     with _checks.unchecked():
-        sol = _diffeqsolve(dynamics, y0, t0, t1, params, saveat, controller, dt0, max_steps, solver)
+        sol = _diffeqsolve(field, y0, t0, t1, params, saveat, controller, dt0, max_steps, solver)
+    if augmented:
+        ys = sol.ys
+        sol = eqx.tree_at(lambda s: s.ys, sol,
+                          (ys[..., :6], ys[..., 6:].reshape(ys.shape[:-1] + (6, n_cols))))
     if throw:
         bad = ~jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jtu.tree_leaves(sol.ys)]))
         sol = eqx.error_if(
@@ -251,8 +266,8 @@ def propagate_states(
 class _Variational(eqx.Module):
     # ẏ = f(t, y, p),  Φ̇ = A Φ + [0 | B],  A = ∂f/∂y (6x6), B = ∂f/∂p (6 x n_p): the state and
     # its Jacobian Φ = ∂y/∂(y0, p) integrated together. A and B are taken by jax.jacfwd of the
-    # vector field, separately, so the 20x20 fields are linearised in 6 directions per stage
-    # and not once per Jacobian column.
+    # vector field, separately, so the 20x20 fields are linearised in 3 (or 6) directions per
+    # stage and not once per Jacobian column.
     dynamics: Dynamics
     fixed: dict
     unravel: callable = eqx.field(static=True)
@@ -263,12 +278,18 @@ class _Variational(eqx.Module):
 
     def __call__(self, t, z, xp):
         y, phi = z
-        f = lambda yy, q: self.dynamics(t, yy, {**self.fixed, **self.unravel(q)})
-        A, fy = jax.jacfwd(lambda yy: _twice(f(yy, xp)), has_aux=True)(y)
-        dphi = A @ phi
+        r, v = y[:3], y[3:]
+        acc = lambda rr, vv, q: self.dynamics(t, jnp.concatenate([rr, vv]),
+                                              {**self.fixed, **self.unravel(q)})[3:]
+        # ṙ = v, so the position rows of Φ̇ are Φ's velocity rows; only ∂a/∂r (3 directions)
+        # and, for velocity-dependent models (1PN), ∂a/∂v are linearised.
+        a_r, a = jax.jacfwd(lambda rr: _twice(acc(rr, v, xp)), has_aux=True)(r)
+        dphi_v = a_r @ phi[:3]
+        if self.dynamics.velocity_dependent:
+            dphi_v = dphi_v + jax.jacfwd(lambda vv: acc(r, vv, xp))(v) @ phi[3:]
         if xp.size:  # static: the parameter columns
-            dphi = dphi.at[:, 6:].add(jax.jacfwd(lambda q: f(y, q))(xp))
-        return fy, dphi
+            dphi_v = dphi_v.at[:, 6:].add(jax.jacfwd(lambda q: acc(r, v, q))(xp))
+        return jnp.concatenate([v, a]), jnp.concatenate([phi[3:], dphi_v])
 
 
 def _twice(x):
