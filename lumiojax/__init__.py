@@ -4,10 +4,20 @@ Importing lumiojax turns on float64 in JAX (``jax_enable_x64``) before anything 
 determination at the metre level over 10^5 km cannot be done in float32. This is a deliberate
 difference from most libraries, which leave global configuration alone.
 
+It also sets ``OPENBLAS_NUM_THREADS=1`` unless the environment already sets it (and only
+takes effect if numpy/scipy have not loaded OpenBLAS yet): jaxlib's CPU LAPACK (QR, Cholesky,
+triangular solves of the covariance analysis) runs on OpenBLAS, whose threads fight XLA's own
+for the cores; on the 2-core development host a 340 x 147 QR took 2.4x longer idle and up to
+400x longer with a JAX job beside it (`benchmarks/README.md`).
+
 Internal units are stated once, in `lumiojax.constants`: km, s (TDB seconds past J2000), kg, rad.
 """
 
-import jax as _jax
+import os as _os
+
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
