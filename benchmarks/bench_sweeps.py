@@ -1,170 +1,200 @@
-"""Benchmark: a 1000-configuration noise / a priori sweep on stored Jacobians vs the base run.
+"""Benchmark: 1000 noise / shape-sigma configurations on stored Jacobians vs the base run.
 
-Run:  python benchmarks/bench_sweeps.py [--configs 1000] [--days 14]
+Run:  python benchmarks/bench_sweeps.py [--cycle 14] [--configs 1000] [--qr-configs 50]
+                                        [--repeats 2] [--out FILE.json]
 
-Base run (what a scenario costs once): a synthetic arc sized like one LUMIO science cycle —
-a geocentric orbit near the Moon's distance under Earth + Moon (circular orbit) point masses,
-a flat SRP term with a scale factor and 8-h piecewise-constant stochastic accelerations,
-propagated with diffrax (Dopri8, rtol = atol = 1e-10) and differentiated with ``jax.jacfwd``
-(forward mode) w.r.t. 6 + 1 + 3·42 + 2 = 135 dynamical parameters plus 25 measurement biases
-(160 columns): H for ~2000 range/range-rate/"occultation" rows and Φ(t) on a 10-min grid.
-Sweep: 1000 configurations of the three group noise sigmas and of the a priori sigmas of the
-stochastic and GM columns, each giving the formal and consider covariances (`gram_blocks` +
-`covariance_from_gram`, vmapped) and the consider σ_RTN averaged over the arc on an hourly
-sub-grid of Φ. Both timed after compilation (compile reported separately), best of the repeats.
+Base run (what one science cycle costs before any sweep), exactly as `study.run_study` does it
+for that cycle: the packaged reference (`reference_trajectory()`), the cycle's exact start state,
+`plan_arc` (propagation, tracking schedule, occultation search, camera rules; stochastic batches
+padded to the longest cycle's count) and `arc_jacobians` (two `jax.jacfwd` passes; rows padded
+with `ArcPadding.for_plans`). Timed (a) as the first call in the process, compilation included,
+and (b) warm: the best of `--repeats` further calls with the same shapes.
+
+Sweep: `--configs` configurations, log-uniform timing noise in [0.01, 100] s and Moon-shape
+sigma in [1e-4, 1] km, through `study.sweep_arc` (arc-averaged consider σ_R/T/N of the
+radiometric + occultations scenario, default per-event limb model): the default square-root
+information path (``method="sqrt"``) on the full 10-min grid (``grid_stride=1``) and hourly
+(``grid_stride=6``), the normal-equation path (``method="gram"``, full grid), and the QR path
+(``method="qr"``, `batch_covariance` per configuration) on the first `--qr-configs` of them,
+scaled linearly to `--configs`. Each is timed after compilation (its first call, minus the best
+later one, is reported as compile time), best of `--repeats`; the construction of the
+`ArcSensitivity` (the stored radiometric information, the RTN rows of Φ) is inside each
+`sweep_arc` call and is also timed alone. Prints the ratios sweep/base (warm and fresh) against
+the 1 % target, the largest relative differences stride 6 vs 1 and sqrt / gram vs QR, the condition
+number of the scaled information matrix, the device and the load average.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import time
 
-import diffrax as dfx
+# One BLAS thread: the LAPACK behind numpy and jaxlib's CPU linear algebra (OpenBLAS) otherwise
+# spins threads against XLA's own pool; on the 2-core host a 340 x 147 QR took 0.7 s instead
+# of 2 ms. Set before numpy loads; an explicit setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import lumiojax  # noqa: F401  (float64)
-from lumiojax import estimation as est
-from lumiojax.frames import rtn_matrix
-
-GM_E, GM_M = 398600.435, 4902.800
-A_MOON, DAY, H8 = 384400.0, 86400.0, 8 * 3600.0
 
 
-def build(days: float, n_rows: int, grid_min: float = 10.0):
-    nb = int(np.ceil(days * DAY / H8))
-    t1 = days * DAY
-    n_moon = np.sqrt((GM_E + GM_M) / A_MOON**3)
-    edges = jnp.arange(nb + 1) * H8
+def _reference():
+    """`reference_trajectory()` as run_study calls it, without a silent regeneration: when no
+    stored product matches `DEFAULT_CONFIG` (it would re-run the shooting, minutes), load the
+    packaged file and say so."""
+    from lumiojax.trajectory import reference as R
 
-    def moon(t):
-        return A_MOON * jnp.array([jnp.cos(n_moon * t), jnp.sin(n_moon * t), 0.0])
+    def refuse(*a, **k):
+        raise LookupError
 
-    def field(t, y, p):
-        r, v = y[:3], y[3:]
-        rm = moon(t)
-        d = rm - r
-        a = -p["gm"][0] * r / jnp.linalg.norm(r) ** 3
-        a += p["gm"][1] * (d / jnp.linalg.norm(d) ** 3 - rm / jnp.linalg.norm(rm) ** 3)
-        a += p["srp"] * 4.5e-11 * jnp.array([1.0, 0.3, 0.1])
-        k = jnp.clip(jnp.searchsorted(edges, t, side="right") - 1, 0, nb - 1)
-        a += p["stoch"][k]
-        return jnp.concatenate([v, a])
-
-    rng = np.random.default_rng(0)
-    t_obs = np.sort(rng.uniform(0.0, t1, n_rows // 2))
-    t_grid = np.arange(0.0, t1 + 1, grid_min * 60.0)
-    t_all = jnp.asarray(np.unique(np.concatenate([t_obs, t_grid])))
-    i_obs = np.searchsorted(np.asarray(t_all), t_obs)
-    i_grid = np.searchsorted(np.asarray(t_all), t_grid)
-    r0 = A_MOON * 1.16
-    y0 = jnp.array([r0, 0.0, 3000.0, 0.0, 1.16 * A_MOON * n_moon, 0.05])
-    p0 = {"y0": y0, "srp": jnp.asarray(1.0), "stoch": jnp.zeros((nb, 3)),
-          "gm": jnp.array([GM_E, GM_M])}
-    from jax.flatten_util import ravel_pytree
-
-    flat, unravel = ravel_pytree(p0)
-    n_bias = 25
-    bias_rows = rng.integers(0, n_bias, n_rows)
-
-    def states(x):
-        p = unravel(x)
-        sol = dfx.diffeqsolve(
-            dfx.ODETerm(field), dfx.Dopri8(), 0.0, t1, 60.0, p["y0"], args=p,
-            saveat=dfx.SaveAt(ts=t_all),
-            stepsize_controller=dfx.PIDController(rtol=1e-10, atol=1e-10, jump_ts=edges[1:-1]),
-            adjoint=dfx.ForwardMode(), max_steps=100_000,
-        )
-        return sol.ys
-
-    def h(x, b):
-        ys = states(x)[i_obs]
-        rho = jnp.linalg.norm(ys[:, :3], axis=1)
-        rdot = jnp.sum(ys[:, :3] * ys[:, 3:], axis=1) / rho
-        return jnp.concatenate([rho, rdot]) + b[bias_rows]
-
-    @jax.jit
-    def base(x, b):
-        Hx = jax.jacfwd(h, argnums=0)(x, b)
-        Hb = jax.jacfwd(h, argnums=1)(x, b)
-        phi = jax.jacfwd(lambda x: states(x)[i_grid])(x)
-        return jnp.concatenate([Hx, Hb], axis=1), phi, states(x)[i_grid]
-
-    return base, flat, jnp.zeros(n_bias), nb, t_grid
+    orig, R.generate_reference = R.generate_reference, refuse
+    try:
+        return R.reference_trajectory(progress=False), "reference_trajectory()"
+    except LookupError:
+        return (R.ReferenceTrajectory.load(R.PACKAGED_REFERENCE),
+                "packaged file loaded directly (its stored configuration differs from "
+                "DEFAULT_CONFIG, so reference_trajectory() would regenerate it)")
+    finally:
+        R.generate_reference = orig
 
 
-def main():
-    ap = argparse.ArgumentParser()
+def base_run(number, eph, eo, catalog, config):
+    """One cycle's reference, plan and Jacobians, as `run_study(cycles=[number])` makes them."""
+    from lumiojax.forces.stochastic import batch_edges
+    from lumiojax.study import ArcPadding, arc_jacobians, plan_arc
+
+    ref, how = _reference()
+    c = ref.science_cycle(number)
+    n_batches = max(batch_edges(cc.start, cc.end).size - 1 for cc in ref.cycles)
+    y0 = ref.exact_state(c.start, ref.dynamics(eph))
+    plan = plan_arc(c.number, c.start, c.end, y0, eph=eph, eo=eo, catalog=catalog,
+                    config=config, n_batches=n_batches)
+    padding = ArcPadding.for_plans([plan], config)
+    J = arc_jacobians(plan, eph=eph, eo=eo, catalog=catalog, config=config, padding=padding)
+    return plan, J, how
+
+
+def timed(f, repeats):
+    """(first call [s], best of `repeats` later calls [s], last result)."""
+    t = time.perf_counter()
+    out = f()
+    first = time.perf_counter() - t
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t)
+    return first, best, out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cycle", type=int, default=14, help="science cycle (default 14)")
     ap.add_argument("--configs", type=int, default=1000)
-    ap.add_argument("--days", type=float, default=14.0)
-    ap.add_argument("--rows", type=int, default=2000)
-    ap.add_argument("--repeats", type=int, default=3)
-    a = ap.parse_args()
-    base, flat, b0, nb, t_grid = build(a.days, a.rows)
+    ap.add_argument("--qr-configs", type=int, default=50,
+                    help="configurations timed on the QR path (scaled to --configs)")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--out", default=None, help="also write the numbers to this JSON file")
+    a = ap.parse_args(argv)
+    if a.configs < 1 or not 1 <= a.qr_configs <= a.configs or a.repeats < 1:
+        ap.error("need --configs >= 1, 1 <= --qr-configs <= --configs, --repeats >= 1")
 
+    from lumiojax.ephemeris import Ephemeris
+    from lumiojax.frames import EarthOrientation
+    from lumiojax.stars import load_catalog
+    from lumiojax.study import OCCULTATION, ArcSensitivity, StudyConfig, sweep_arc
+
+    load = [os.getloadavg()]
+    config = StudyConfig()
     t = time.perf_counter()
-    H, phi, ref = jax.block_until_ready(base(flat, b0))
-    t_base_first = time.perf_counter() - t
-    t_base = []
-    for _ in range(a.repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(base(flat, b0))
-        t_base.append(time.perf_counter() - t)
-    m, n = H.shape
-    n_dyn = flat.size
-    print(f"H {m}x{n}, Phi {phi.shape}; base run {min(t_base):.3f} s "
-          f"(first call incl. compile {t_base_first:.1f} s)")
+    eph = Ephemeris.default()
+    eo = EarthOrientation.build(eph.t_start, eph.t_stop)
+    catalog = load_catalog(config.vmax)
+    t_setup = time.perf_counter() - t
 
-    # Columns: y0 6, srp 1, stoch 3nb, gm 2 (consider), biases (consider).
-    solve = np.arange(6 + 1 + 3 * nb)
-    consider = np.arange(6 + 1 + 3 * nb, n)
-    group = np.repeat([0, 1], m // 2)
-    group[m // 2 + 3 * (m // 8):] = 2  # the last quarter of the rows stand in for occultations
-    sub = slice(None, None, 6)  # hourly sub-grid of the 10-min grid
-    phi_s = phi[sub][:, :, solve]
-    phi_c = jnp.concatenate([phi[sub][:, :, n_dyn - 2:], jnp.zeros(phi_s.shape[:2] + (25,))], 2)
-    M = jax.vmap(rtn_matrix)(ref[sub, :3], ref[sub, 3:])
-    phi_s_rtn = jnp.einsum("gij,gjn->gin", M, phi_s[:, :3])
-    phi_c_rtn = jnp.einsum("gij,gjn->gin", M, phi_c[:, :3])
-    apriori0 = np.concatenate([[100.0] * 3, [0.1] * 3, [1.0], [1e-12] * 3 * nb, [5e-4, 1.4e-4],
-                               [1e-3] * 25])
+    # -- base run ------------------------------------------------------------------------------
+    base_first, base_warm, (plan, J, how) = timed(
+        lambda: base_run(a.cycle, eph, eo, catalog, config), a.repeats)
+    n_occ = int(np.sum((J.kind == OCCULTATION) & J.mask))
+    print(f"device {jax.devices()[0]}; cycle {a.cycle}: {(plan.t1 - plan.t0) / 86400:.2f} d, "
+          f"{n_occ} occultations, H {J.H.shape[0]} x {J.H.shape[1]}, Phi {J.phi.shape}")
+    print(f"reference: {how}; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
+    print(f"set-up (ephemeris, Earth orientation, catalogue; not in the base run) {t_setup:.1f} s")
+    print(f"base run (reference + plan + Jacobians): first call {base_first:.1f} s (with "
+          f"compile), warm {base_warm:.2f} s (best of {a.repeats})")
 
-    def one(G, gs, scale_stoch, scale_gm):
-        apr = jnp.asarray(apriori0)
-        apr = apr.at[7:7 + 3 * nb].multiply(scale_stoch).at[n_dyn - 2:n_dyn].multiply(scale_gm)
-        c = est.covariance_from_gram(G, gs, solve, consider, apr)
-        # consider σ of position in RTN: Φ_s P_c Φ_sᵀ + cross + Φ_c P_cc Φ_cᵀ, diagonal only
-        s2 = c.consider_sigma**2
-        C = phi_s_rtn @ c.sensitivity + phi_c_rtn
-        var = jnp.einsum("gin,nm,gim->gi", phi_s_rtn, c.covariance, phi_s_rtn)
-        var += jnp.einsum("gik,k,gik->gi", C, s2, C)
-        return c.covariance, jnp.sqrt(var).mean(0)
+    # -- sweeps ----------------------------------------------------------------------------------
+    rng = np.random.default_rng(0)
+    sig_t = 10 ** rng.uniform(-2, 2, a.configs)  # [s]
+    sig_s = 10 ** rng.uniform(-4, 0, a.configs)  # [km]
+    q = slice(0, a.qr_configs)
+    runs = {}
+    for label, kw, sl in (("sqrt, stride 1", dict(grid_stride=1), slice(None)),
+                          ("sqrt, stride 6", dict(grid_stride=6), slice(None)),
+                          ("gram, stride 1", dict(method="gram"), slice(None)),
+                          ("qr, stride 1", dict(method="qr"), q)):
+        first, best, out = timed(lambda: sweep_arc(J, sig_t[sl], sig_s[sl], **kw), a.repeats)
+        n = out.shape[0]
+        build, _, model = timed(lambda: ArcSensitivity(J, **kw), 0)
+        scale = a.configs / n
+        runs[label] = dict(configs=n, first_s=first, best_s=best, compile_s=first - best,
+                           build_s=build, scaled_s=best * scale, out=out,
+                           grid=int(model.ts.size), finite=bool(np.all(np.isfinite(out))))
+    ok = all(r["finite"] for r in runs.values())
+    s1, s6, gr, qr = (runs[k]["out"] for k in runs)
+    d_stride = float(np.max(np.abs(s6 / s1 - 1)))
+    d_qr = float(np.max(np.abs(s1[q] / qr - 1)))
+    d_gram = float(np.max(np.abs(gr[q] / qr - 1)))
+    model = ArcSensitivity(J)
+    cond = {}
+    for x in ((config.occultation_sigma_s, config.shape_sigma_km), (0.01, 1e-4)):
+        N = model.scaled_information(*x)
+        d = 1.0 / jnp.sqrt(jnp.diagonal(N))  # Cholesky's accuracy: the equilibrated one
+        cond[f"{x[0]:g} s, {x[1] * 1e3:g} m"] = {
+            "N": float(jnp.linalg.cond(N)),
+            "equilibrated": float(jnp.linalg.cond(N * d[:, None] * d[None, :]))}
+    load.append(os.getloadavg())
 
-    @jax.jit
-    def sweep(H, gs, ss, sg):
-        G = est.gram_blocks(H, jnp.ones(m), group, 3)
-        return jax.vmap(one, in_axes=(None, 0, 0, 0))(G, gs, ss, sg)
+    print(f"\n{'sweep':<16}{'configs':>8}{'grid':>6}{'compile s':>11}{'build s':>9}"
+          f"{'run s':>9}{'per 1000 s':>12}{'/ warm':>10}{'/ fresh':>10}")
+    for label, r in runs.items():
+        per = r["scaled_s"] * 1000 / a.configs
+        print(f"{label:<16}{r['configs']:>8}{r['grid']:>6}{r['compile_s']:>11.1f}"
+              f"{r['build_s']:>9.3f}{r['best_s']:>9.3f}{per:>12.3f}"
+              f"{100 * r['scaled_s'] / base_warm:>9.2f}%{100 * r['scaled_s'] / base_first:>9.2f}%")
+    print(f"(QR path timed on {a.qr_configs} configurations, scaled linearly to {a.configs}; "
+          "'run s' includes building the ArcSensitivity, shown alone under 'build s')")
+    print(f"target: {a.configs} configurations < 1 % of the base run")
+    print(f"max |stride 6 / stride 1 - 1| over {a.configs} configurations: {d_stride:.2e}")
+    print(f"max |sqrt / qr - 1| over {a.qr_configs} configurations: {d_qr:.2e}; "
+          f"max |gram / qr - 1|: {d_gram:.2e}")
+    for k, v in cond.items():
+        print(f"cond(scaled information N_ss) at {k}: {v['N']:.3e}; diagonally equilibrated "
+              f"{v['equilibrated']:.3e}")
+    print(f"all finite: {ok}; example (1st configuration: {sig_t[0]:.3g} s, {sig_s[0] * 1e3:.3g} "
+          f"m) sigma R/T/N = {np.round(s1[0] * 1e3, 3)} m")
+    print(f"load average (1, 5, 15 min) at start {load[0]}, at end {tuple(round(x, 2) for x in load[1])}"
+          f" on {os.cpu_count()} CPUs")
 
-    rng = np.random.default_rng(1)
-    k = a.configs
-    gs = jnp.asarray(np.array([0.015, 1e-7, 1e-4]) * 10 ** rng.uniform(-1, 1, (k, 3)))
-    ss = jnp.asarray(10 ** rng.uniform(-1, 1, k))
-    sg = jnp.asarray(10 ** rng.uniform(-1, 1, k))
-    t = time.perf_counter()
-    out = jax.block_until_ready(sweep(H, gs, ss, sg))
-    t_sweep_first = time.perf_counter() - t
-    t_sweep = []
-    for _ in range(a.repeats):
-        t = time.perf_counter()
-        out = jax.block_until_ready(sweep(H, gs, ss, sg))
-        t_sweep.append(time.perf_counter() - t)
-    ok = bool(np.all(np.isfinite(np.asarray(out[1]))))
-    print(f"sweep of {k} configurations: {min(t_sweep):.3f} s (first call incl. compile "
-          f"{t_sweep_first:.1f} s); all finite: {ok}")
-    print(f"example: mean consider sigma R/T/N of config 0 = {np.asarray(out[1][0]) * 1e3} m")
-    ratio = min(t_sweep) / min(t_base)
-    print(f"ratio sweep/base = {100 * ratio:.2f} % (target < 1 %) on {jax.devices()[0]}")
+    if a.out:
+        res = dict(device=str(jax.devices()[0]), cycle=a.cycle, occultations=n_occ,
+                   H_shape=list(J.H.shape), reference=how, setup_s=t_setup,
+                   base_first_s=base_first, base_warm_s=base_warm, configs=a.configs,
+                   qr_configs=a.qr_configs, max_rel_diff_stride6=d_stride,
+                   max_rel_diff_sqrt_qr=d_qr, max_rel_diff_gram_qr=d_gram,
+                   condition_number=cond, loadavg=load,
+                   sweeps={k: {kk: vv for kk, vv in r.items() if kk != "out"}
+                           | {"ratio_warm": r["scaled_s"] / base_warm,
+                              "ratio_fresh": r["scaled_s"] / base_first}
+                           for k, r in runs.items()})
+        with open(a.out, "w") as f:
+            json.dump(res, f, indent=2)
+        print(f"wrote {a.out}")
 
 
 if __name__ == "__main__":

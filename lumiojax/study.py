@@ -30,22 +30,17 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 import numpy as np
 from jax.flatten_util import ravel_pytree
-from jaxtyping import Array
+from jaxtyping import Array, Float
 
 from . import constants
 from .dynamics import Dynamics
 from .forces.stochastic import batch_edges
-from .estimation.batch import batch_covariance, limb_timing_sigma
-from .estimation.mapping import (
-    arc_average,
-    columns_for,
-    covariance_analysis,
-    map_covariance,
-    rtn_covariance,
-    rtn_sigma,
-)
+from .frames import rtn_matrix
+from .estimation.batch import _assemble, _inv_spd_cholesky, batch_covariance, limb_timing_sigma
+from .estimation.mapping import arc_average, columns_for, covariance_analysis
 from .estimation.parameters import ParameterSet, catalogue_star_sigma, lumio_table3
 from .measurements import doppler_2way, range_2way
 from .measurements.range import default_params as radiometric_params
@@ -505,12 +500,49 @@ def analyse_arc(j: ArcJacobians):
 class ArcSensitivity(eqx.Module):
     r"""One arc's consider σ as a pure, differentiable function of its noise settings.
 
-    Built from stored `ArcJacobians` (nothing is re-propagated); calling it runs the batch
-    covariance (`batch_covariance`), maps it on the grid and averages the RTN sigmas over the
-    arc:
+    Built from stored `ArcJacobians` (nothing is re-propagated); calling it forms the consider
+    covariance of the solve-for parameters, maps it on the grid and averages the RTN position
+    sigmas over the arc:
 
     $$ \bar\sigma = \frac{1}{t_1 - t_0}\int \sigma_{R,T,N}(t)\,dt, \qquad
-       P(t) = \Phi_s P_s \Phi_s^T + \text{consider terms}. $$
+       \sigma_i^2(t) = \phi_i P_c \phi_i^T + \sum_{k\in\text{GM}} s_k^2
+       \big(2(\phi_i S)_k\,\phi_{c,ik} + \phi_{c,ik}^2\big), $$
+
+    with $\phi_i = (M(t)\,\Phi_s(t))_i$ the RTN-rotated position rows of the state partials
+    ($M$ = `frames.rtn_matrix` of the reference state), $P_c = P + S P_{cc} S^T$, and only the
+    consider parameters that move the trajectory (the GMs) carrying state partials
+    $\phi_c$. The rotated rows are formed once, in the constructor; a call evaluates only
+    the position variances (no 6 × 6 covariance per epoch).
+
+    **Three paths to $P_c$, $S$** (`batch` module maths; columns scaled by their a priori
+    sigmas, $\tilde H = W^{1/2} H D$, so the scaled a priori information is $I$). Only the
+    occultation rows' sigmas depend on the call (timing noise, and the limb model's
+    $\sigma_{shape}/|\dot E|$; the one-radius model changes the radius column's a priori
+    sigma instead, applied as a rescaling of that column), so the radiometric rows are
+    reduced once, in the constructor, and a call adds the occultation rows $\tilde H_o$ with
+    weights $w_i = m_i/\sigma_i^2$:
+
+    - ``method="sqrt"`` (default; square-root information update): the constructor keeps the
+      first $n_s$ rows $[R_r\;Z_r]$ of the QR factor of $\begin{bmatrix}\tilde H_r\\
+      I_s\;0\end{bmatrix}$; a call takes the QR of the small stack
+      $\begin{bmatrix}R_r & Z_r\\ W_o^{1/2}\tilde H_{o,s} & W_o^{1/2}\tilde H_{o,c}\end{bmatrix}$
+      ($n_s + m_o$ rows), whose first $n_s$ rows $[R\;Z]$ are those of the QR of all rows
+      (the remaining rows of the radiometric factor are zero in the solve-for columns, so no
+      Householder reflection of the solve-for columns touches them): $\tilde P = R^{-1}R^{-T}$,
+      $\tilde S = -R^{-1}Z$. As accurate as the full QR (condition number $\mathrm{cond}(R) =
+      \sqrt{\mathrm{cond}(\tilde N)}$), at $O((n_s + m_o) n_s n)$ per call.
+    - ``method="gram"`` (normal equations): the constructor keeps the radiometric information
+      $\tilde\Lambda_r = \tilde H_r^T\tilde H_r$ (solve × solve and solve × consider blocks); a
+      call forms $\tilde N = \tilde\Lambda_r + \tilde H_o^T\mathrm{diag}(w)\tilde H_o + I$ and
+      one Cholesky (`batch._inv_spd_cholesky`): $\tilde P = \tilde N_{ss}^{-1}$,
+      $\tilde S = -\tilde P\tilde N_{sc}$, at $O(m_o n_s n + n_s^2 n_c + n_s^3)$. It squares
+      the condition number: its rounding error is set by the condition number of $\tilde N$
+      after diagonal equilibration (Cholesky is invariant to diagonal scaling), ~3e5 on the
+      test arc (agreement with QR ~1e-10) but ~4e10 on science cycle 14 (20×20 fields, 168
+      occultations; agreement ~3e-7), so it is not the default.
+    - ``method="qr"``: `batch_covariance` (QR of the whole whitened $\tilde H$, all $m$ rows,
+      $O(m n^2)$) per call. Used whatever `method` says when a `row_weight` is given (every
+      row's sigma then changes: gradient studies of pass lengths and exclusion angles).
 
     The occultation timing noise, the Moon-shape sigma and a per-row weight $w_i \in (0, 1]$
     (the row's sigma becomes $\sigma_i/\sqrt{w_i}$, a smooth way to switch rows on and off for
@@ -518,8 +550,14 @@ class ArcSensitivity(eqx.Module):
     gradients. The stored arrays are fields (pytree leaves), so under `jax.jit` they are
     arguments, not constants folded into the program.
 
-    **Arguments (constructor):** `j`, an `ArcJacobians`; `scenario`: ``"radiometric"`` or
-    ``"radiometric+occultations"`` (default).
+    **Arguments (constructor):**
+
+    - `j`: an `ArcJacobians`.
+    - `scenario`: ``"radiometric"`` or ``"radiometric+occultations"`` (default).
+    - `method`: ``"sqrt"`` (default), ``"gram"`` or ``"qr"`` (above).
+    - `grid_stride`: use every k-th epoch of the mapping grid (the last epoch always kept) and
+      average on that sub-grid (trapezoidal rule); 1 (default) is exact, 6 on the 10-min grid
+      is hourly, for cheaper sweeps.
 
     **Call:** ``(occultation_sigma_s, shape_sigma_km, row_weight=None)`` → (3,) arc-averaged
     consider σ_R, σ_T, σ_N [km]. Uses the per-event limb model for the shape sigma when the
@@ -527,57 +565,143 @@ class ArcSensitivity(eqx.Module):
     per arc.
     """
 
+    # -- QR path (and row weights) -------------------------------------------------------------
     H: Array
     sigma_obs: Array
     dEdt: Array
     mask: Array
     occultation: Array
     apriori: Array
-    phi_s: Array
-    phi_c: Array
-    ref: Array
+    # -- sqrt / gram paths: the radiometric rows reduced once, and the occultation rows ------
+    info_ss: Array  # (ns, ns) D_s H_rᵀ W_r H_r D_s ("gram")
+    info_sc: Array  # (ns, nc) D_s H_rᵀ W_r H_r D_c ("gram")
+    root_s: Array  # (ns, ns) R_r: triangular factor of [W_r^½ H_r D; prior rows] ("sqrt")
+    root_c: Array  # (ns, nc) Z_r: its consider columns ("sqrt")
+    occ_s: Array  # (mo, ns) occultation rows times D_s (unwhitened)
+    occ_c: Array  # (mo, nc) occultation rows times D_c
+    occ_mask: Array  # (mo,) 1 for a real row of this scenario
+    occ_rate: Array  # (mo,) |dE/dt| [km/s] (1 on masked rows)
+    d_s: Array  # (ns,) a priori sigmas of the solve-for columns
+    d_c: Array  # (nc,) a priori sigmas of the consider columns
+    # -- mapping --------------------------------------------------------------------------------
+    phi_s: Array  # (grid, 3, ns) RTN position rows of Φ_s
+    phi_c: Array  # (grid, 3, nmc) RTN position rows of Φ of the mapped consider columns
     ts: Array
     solve_idx: tuple = eqx.field(static=True)
     consider_idx: tuple = eqx.field(static=True)
     mapped_consider: tuple = eqx.field(static=True)
     radius_col: int | None = eqx.field(static=True)
+    radius_pos: int | None = eqx.field(static=True)
     limb: bool = eqx.field(static=True)
+    method: str = eqx.field(static=True)
+    grid_stride: int = eqx.field(static=True)
 
-    def __init__(self, j: ArcJacobians, scenario: str = "radiometric+occultations"):
+    def __init__(self, j: ArcJacobians, scenario: str = "radiometric+occultations", *,
+                 method: str = "sqrt", grid_stride: int = 1):
         scen = _scenarios(j)
         if scenario not in scen:
             raise ValueError(f"scenario {scenario!r}: use one of {sorted(scen)}")
+        if method not in ("sqrt", "gram", "qr"):
+            raise ValueError(f"method={method!r}: use 'sqrt' (square-root information update of "
+                             "the stored radiometric factor, default), 'gram' (normal equations "
+                             "on the stored radiometric information) or 'qr' (batch_covariance)")
+        if (isinstance(grid_stride, bool) or not isinstance(grid_stride, (int, np.integer))
+                or grid_stride < 1):
+            raise ValueError(f"grid_stride must be a positive integer (map every k-th grid "
+                             f"epoch; 1 = the whole grid), got {grid_stride!r}")
         ps = j.parameters.select(j.names, unknown="ignore")
         si, ci = ps.solve_idx, ps.consider_idx
         # Consider parameters that no row and no state partial sees (a station with no pass of
         # this arc, its media) change no covariance but make the QR factor singular, whose
         # derivative rule then gives NaN gradients: leave them out (exact).
         rows = np.asarray(scen[scenario], dtype=bool)
-        seen = np.any(np.asarray(j.H)[rows] != 0, axis=0)
+        H = np.asarray(j.H, dtype=float)
+        seen = np.any(H[rows] != 0, axis=0)
         phi_all = np.asarray(columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(ci)))
         seen_c = seen[np.asarray(ci, dtype=int)] | np.any(phi_all != 0, axis=(0, 1))
+        si = np.asarray(si, dtype=int)
         ci = np.asarray(ci, dtype=int)[seen_c]
         phi_c = phi_all[:, :, seen_c]
-        self.H = jnp.asarray(j.H)
+        phi_s = np.asarray(columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(si)))
+        self.H = jnp.asarray(H)
         self.sigma_obs = jnp.asarray(j.sigma_obs)
         self.dEdt = jnp.asarray(j.dEdt)
-        self.mask = jnp.asarray(scen[scenario], dtype=float)
-        self.occultation = jnp.asarray(j.kind == OCCULTATION)
-        self.apriori = jnp.asarray(ps.sigma)
-        self.phi_s = columns_for(jnp.asarray(j.phi), j.phi_names, ps.names_of(si))
-        # Only consider parameters the dynamics sees (the GMs) have state partials; the others
-        # (stars, stations, media, EOP) reach the state through the sensitivity alone, so their
-        # zero columns are dropped from the mapping (exact, and most of its cost).
-        self.mapped_consider = tuple(int(k) for k in np.flatnonzero(np.any(phi_c != 0, axis=(0, 1))))
-        self.phi_c = jnp.asarray(phi_c[:, :, list(self.mapped_consider)])
-        self.ref = jnp.asarray(j.grid_states)
-        self.ts = jnp.asarray(j.grid_ts)
+        self.mask = jnp.asarray(rows, dtype=float)
+        occ = np.asarray(j.kind == OCCULTATION)
+        self.occultation = jnp.asarray(occ)
+        apriori = np.asarray(ps.sigma, dtype=float)
+        self.apriori = jnp.asarray(apriori)
         self.solve_idx = tuple(int(i) for i in si)
         self.consider_idx = tuple(int(i) for i in ci)
         self.radius_col = ps.names.index("moon_radius") if "moon_radius" in ps.names else None
         self.limb = ps.limb_sigma is not None
+        self.method, self.grid_stride = method, int(grid_stride)
+
+        # -- Gram path: the rows whose sigma no call changes, reduced to their information ----
+        cols = np.concatenate([si, ci])
+        d = apriori[cols]  # positive and finite: `ParameterSet` checks its active sigmas
+        radio = rows & ~occ
+        sig_r = np.asarray(j.sigma_obs, dtype=float)[radio]
+        if np.any(~(np.isfinite(sig_r) & (sig_r > 0))):
+            raise ValueError("noise sigma must be positive and finite for every unmasked "
+                             "radiometric row; give the standard deviation in the row's units")
+        ns = si.size
+        A = H[np.ix_(radio, cols)] * (d / sig_r[:, None])  # whitened, column-scaled rows
+        # Only the solve-for rows of the information are ever needed (Ñ_ss and Ñ_sc).
+        info = A[:, :ns].T @ A
+        self.info_ss = jnp.asarray(0.5 * (info[:, :ns] + info[:, :ns].T))
+        self.info_sc = jnp.asarray(info[:, ns:])
+        m_o = occ & rows
+        # Padded event rows copy a real one, but zero them anyway: they weigh nothing.
+        Ho = np.where(m_o[occ][:, None], H[np.ix_(occ, cols)] * d, 0.0)
+        self.occ_s, self.occ_c = jnp.asarray(Ho[:, :ns]), jnp.asarray(Ho[:, ns:])
+        self.occ_mask = jnp.asarray(m_o[occ], dtype=float)
+        rate = np.where(m_o[occ], np.abs(np.asarray(j.dEdt, dtype=float)[occ]), 1.0)
+        if self.limb and np.any(~(rate > 0)):
+            raise ValueError("dE/dt is zero or not finite at an occultation row (a grazing "
+                             "event); mask it out")
+        self.occ_rate = jnp.asarray(rate)
+        self.d_s, self.d_c = jnp.asarray(d[:ns]), jnp.asarray(d[ns:])
+        # Position of the radius column among (solve, consider): its a priori sigma is the
+        # call's shape sigma in the one-radius model.
+        where = np.flatnonzero(cols == self.radius_col) if self.radius_col is not None else []
+        self.radius_pos = int(where[0]) if len(where) and not self.limb else None
+        # Square-root form of the same information: the first ns rows of the QR factor of
+        # [Ã_r; prior rows], so that a call only stacks the occultation rows under it. A
+        # solve-for radius's prior row is left out here: a call adds it with its own sigma.
+        prior = np.eye(ns, cols.size)
+        if self.radius_pos is not None and self.radius_pos < ns:
+            prior = np.delete(prior, self.radius_pos, axis=0)
+        root = np.linalg.qr(np.concatenate([A, prior]), mode="r")[:ns]
+        if root.shape[0] < ns:  # fewer rows than columns: pad the factor with zero rows
+            root = np.concatenate([root, np.zeros((ns - root.shape[0], cols.size))])
+        self.root_s, self.root_c = jnp.asarray(root[:, :ns]), jnp.asarray(root[:, ns:])
+
+        # -- mapping: RTN position rows of Φ on the (sub-)grid, formed once -------------------
+        n_grid = phi_s.shape[0]
+        g = np.arange(0, n_grid, self.grid_stride)
+        if g[-1] != n_grid - 1:
+            g = np.append(g, n_grid - 1)  # keep the arc's end point
+        ref = jnp.asarray(np.asarray(j.grid_states, dtype=float)[g])
+        M = np.asarray(jax.vmap(rtn_matrix)(ref[:, :3], ref[:, 3:]))
+        # Only consider parameters the dynamics sees (the GMs) have state partials; the others
+        # (stars, stations, media, EOP) reach the state through the sensitivity alone, so their
+        # zero columns are dropped from the mapping (exact, and most of its cost).
+        self.mapped_consider = tuple(int(k) for k in np.flatnonzero(np.any(phi_c != 0, axis=(0, 1))))
+        self.phi_s = jnp.asarray(M @ phi_s[g, :3])
+        self.phi_c = jnp.asarray(M @ phi_c[g, :3][:, :, list(self.mapped_consider)])
+        self.ts = jnp.asarray(np.asarray(j.grid_ts, dtype=float)[g])
 
     def __call__(self, occultation_sigma_s, shape_sigma_km, row_weight=None):
+        if row_weight is None and self.method == "sqrt":
+            Pc, S, dc = self._sqrt(occultation_sigma_s, shape_sigma_km)
+        elif row_weight is None and self.method == "gram":
+            Pc, S, dc = self._gram(occultation_sigma_s, shape_sigma_km)
+        else:
+            Pc, S, dc = self._qr(occultation_sigma_s, shape_sigma_km, row_weight)
+        return self._average(Pc, S, dc)
+
+    def _qr(self, occultation_sigma_s, shape_sigma_km, row_weight):
         sigma = jnp.where(self.occultation, occultation_sigma_s, self.sigma_obs)
         apriori = self.apriori
         if self.limb:
@@ -590,26 +714,146 @@ class ArcSensitivity(eqx.Module):
         cov = batch_covariance(self.H, sigma, self.mask, np.asarray(self.solve_idx, dtype=int),
                                np.asarray(self.consider_idx, dtype=int), apriori,
                                condition=False)
+        return cov.consider_covariance, cov.sensitivity, cov.consider_sigma
+
+    def _weights(self, occultation_sigma_s, shape_sigma_km):
+        """√w of the occultation rows and the column factors f (radius model; else None)."""
+        sig_t = jnp.asarray(occultation_sigma_s, dtype=float)
+        sig_t = eqx.error_if(
+            sig_t, jnp.any(self.occ_mask > 0) & ~(jnp.isfinite(sig_t) & (sig_t > 0)),
+            "occultation timing sigma must be positive and finite [s]")
+        sigma = jnp.broadcast_to(sig_t, self.occ_mask.shape)
+        d_s, d_c = self.d_s, self.d_c
+        f = None
+        if self.limb:
+            sigma = limb_timing_sigma(sigma, self.occ_rate, shape_sigma_km, self.occ_mask > 0)
+        elif self.radius_pos is not None:
+            s = jnp.asarray(shape_sigma_km, dtype=float)
+            s = eqx.error_if(s, ~(jnp.isfinite(s) & (s > 0)),
+                             "Moon-shape (radius) sigma must be positive and finite [km]")
+            f = jnp.ones(d_s.size + d_c.size).at[self.radius_pos].set(
+                s / jnp.concatenate([d_s, d_c])[self.radius_pos])
+        # √w directly (not √(1/σ²)): its derivative stays finite on the zero-weight rows.
+        on = self.occ_mask > 0
+        return jnp.where(on, 1.0 / jnp.where(on, sigma, 1.0), 0.0), f
+
+    def _scaled(self, occultation_sigma_s, shape_sigma_km):
+        """Ñ_ss (with the identity), Ñ_sc and the a priori sigmas (d_s, d_c) of one call."""
+        rw, f = self._weights(occultation_sigma_s, shape_sigma_km)
+        d_s, d_c = self.d_s, self.d_c
+        Ws = self.occ_s * (rw**2)[:, None]
+        Nss = self.info_ss + Ws.T @ self.occ_s
+        Nsc = self.info_sc + Ws.T @ self.occ_c
+        if f is not None:
+            # The radius column's a priori sigma: rescale its row and column of the information.
+            fs, fc = f[: d_s.size], f[d_s.size:]
+            Nss = Nss * fs[:, None] * fs[None, :]
+            Nsc = Nsc * fs[:, None] * fc[None, :]
+            d_s, d_c = d_s * fs, d_c * fc
+        return Nss + jnp.eye(d_s.size), Nsc, d_s, d_c
+
+    def _sqrt(self, occultation_sigma_s, shape_sigma_km):
+        # Square-root information update: the QR factor of [R_r Z_r; W_o^½ Ã_o (; radius prior)]
+        # has the same first ns rows as the QR of all rows (the other rows of the factor of
+        # the radiometric rows are zero in the solve-for columns, so no reflection touches them).
+        rw, f = self._weights(occultation_sigma_s, shape_sigma_km)
+        d_s, d_c = self.d_s, self.d_c
+        ns = d_s.size
+        Xs = jnp.concatenate([self.root_s, self.occ_s * rw[:, None]])
+        Xc = jnp.concatenate([self.root_c, self.occ_c * rw[:, None]])
+        if f is not None:
+            fs, fc = f[:ns], f[ns:]
+            Xs, Xc = Xs * fs[None, :], Xc * fc[None, :]
+            d_s, d_c = d_s * fs, d_c * fc
+            if self.radius_pos < ns:
+                # The radius prior row, in the call's scaling (the a priori is its own sigma).
+                Xs = jnp.concatenate([Xs, jnp.eye(1, ns, self.radius_pos)])
+                Xc = jnp.concatenate([Xc, jnp.zeros((1, d_c.size))])
+        Q, R = jnp.linalg.qr(Xs)
+        Rinv = jsl.solve_triangular(R, jnp.eye(ns), lower=False)
+        Pt = Rinv @ Rinv.T
+        _, Pc, S = _assemble(Pt, -Rinv @ (Q.T @ Xc), d_s, d_c, None, None)
+        return Pc, S, d_c
+
+    def _gram(self, occultation_sigma_s, shape_sigma_km):
+        Nss, Nsc, d_s, d_c = self._scaled(occultation_sigma_s, shape_sigma_km)
+        Pt = _inv_spd_cholesky(Nss)
+        Pt = 0.5 * (Pt + Pt.T)
+        _, Pc, S = _assemble(Pt, -Pt @ Nsc, d_s, d_c, None, None)
+        return Pc, S, d_c
+
+    def scaled_information(self, occultation_sigma_s, shape_sigma_km) -> Float[Array, "ns ns"]:
+        r"""The column-scaled information matrix $\tilde N_{ss}$ of one setting.
+
+        $\tilde N_{ss} = D_s H_s^T W H_s D_s + I$ (as the ``"gram"`` path forms it), whose
+        Cholesky factor is $R^T$ of the ``"sqrt"`` path;
+        e.g. ``jnp.linalg.cond(model.scaled_information(1.0, 0.1))`` for its condition
+        number. Arguments as the call (no row weights); dimensionless.
+        """
+        return self._scaled(occultation_sigma_s, shape_sigma_km)[0]
+
+    def _average(self, Pc, S, dc):
+        # Position variances only: diag(φ P_c φᵀ) as one product, plus the mapped consider
+        # columns' cross and own terms.
         mc = np.asarray(self.mapped_consider, dtype=int)
-        P = map_covariance(self.phi_s, cov.consider_covariance, self.phi_c,
-                           cov.sensitivity[:, mc], cov.consider_sigma[mc])
-        s = rtn_sigma(rtn_covariance(P, self.ref[:, :3], self.ref[:, 3:]))
-        return arc_average(s, self.ts)[:3]
+        g, _, ns = self.phi_s.shape
+        phi = self.phi_s.reshape(-1, ns)
+        var = jnp.sum((phi @ Pc) * phi, axis=-1).reshape(g, 3)
+        if mc.size:
+            s2 = dc[mc] ** 2
+            C = jnp.einsum("gin,nk->gik", self.phi_s, S[:, mc])
+            var = var + jnp.einsum("gik,k->gi", (2.0 * C + self.phi_c) * self.phi_c, s2)
+        return arc_average(jnp.sqrt(jnp.maximum(var, 0.0)), self.ts)
 
 
 @eqx.filter_jit
 def _sweep(model, sig_t, sig_s):
+    # One chunk of configurations: the model's arrays are arguments (shared by the chunk). On
+    # XLA:CPU the configurations run one after another inside the compiled program (lax.map):
+    # vmapped, the batched LAPACK calls (QR, triangular solves) of cycle-sized problems were
+    # pathologically slow on the 2-core host (a batch of 8 did not finish in 4 min; one
+    # configuration takes ~10 ms). Accelerators vmap them.
+    if jax.default_backend() == "cpu":
+        return jax.lax.map(lambda x: model(*x), (sig_t, sig_s))
     return jax.vmap(model, in_axes=(0, 0))(sig_t, sig_s)
 
 
-def sweep_arc(j: ArcJacobians, occultation_sigma_s, shape_sigma_km, *, shard: bool = True):
+#: Bytes of intermediates one `sweep_arc` chunk may hold (sets its default chunk size).
+_SWEEP_CHUNK_BYTES = 1 << 28
+
+
+def _chunk_size(model: ArcSensitivity) -> int:
+    # The largest per-configuration intermediates: φ P_c on the grid and the information (Gram
+    # path), or the whitened H and its QR (QR path); a chunk of configurations holds them all.
+    g, _, ns = model.phi_s.shape
+    n = ns + model.d_c.size
+    per = 3 * g * ns + 4 * ns * n + model.occ_s.shape[0] * n
+    if model.method == "qr":
+        per += 3 * (model.H.shape[0] + ns) * n
+    return int(max(1, min(1024, _SWEEP_CHUNK_BYTES // (8 * per))))
+
+
+def sweep_arc(j: ArcJacobians | ArcSensitivity, occultation_sigma_s, shape_sigma_km, *,
+              shard: bool = True, method: str | None = None, grid_stride: int | None = None,
+              batch_size: int | None = None) -> np.ndarray:
     """Arc-averaged consider σ_R/T/N [km] of the +occultations scenario over a sweep.
 
-    Both arguments are 1-D arrays of equal length (one configuration each; broadcast a scalar
-    with `numpy.full`); the sweep is one `jax.vmap` of `ArcSensitivity` over the stored
-    Jacobians, nothing is re-propagated. With `shard` (default) and more than one visible
-    device, the configurations are split over all of them with `jax.sharding` (the Jacobians
-    replicated); the result does not depend on the device count.
+    Both sigma arguments are 1-D arrays of equal length (one configuration each; broadcast a
+    scalar with `numpy.full`); the sweep is a `jax.vmap` of `ArcSensitivity` over the stored
+    Jacobians, nothing is re-propagated. Configurations run in chunks of `batch_size` (one
+    compiled program; the last chunk padded) so that memory stays bounded. With `shard`
+    (default) and more than one visible device, each chunk is split over all of them with
+    `jax.sharding` (the Jacobians replicated); the result does not depend on the device count.
+
+    **Arguments:**
+
+    - `j`: an `ArcJacobians`, or an `ArcSensitivity` already built from one (then `method` and
+      `grid_stride` are its own and must not be given).
+    - `occultation_sigma_s` [s], `shape_sigma_km` [km]: (k,) the configurations.
+    - `shard`: split chunks over the visible devices.
+    - `method`, `grid_stride`: passed to `ArcSensitivity` (defaults ``"sqrt"``, 1).
+    - `batch_size`: configurations per compiled call (default: from a 256 MiB budget of
+      intermediates).
 
     **Returns:**
 
@@ -623,9 +867,30 @@ def sweep_arc(j: ArcJacobians, occultation_sigma_s, shape_sigma_km, *, shard: bo
     for name, v in (("occultation_sigma_s", sig_t), ("shape_sigma_km", sig_s)):
         if not np.all(np.isfinite(v) & (v > 0)):
             raise ValueError(f"every {name} must be positive and finite, got {v}")
-    model = ArcSensitivity(j)
-    return np.asarray(sharded_map(lambda a, b: _sweep(model, a, b), sig_t, sig_s,
-                                  shard=shard))
+    if isinstance(j, ArcSensitivity):
+        if method is not None or grid_stride is not None:
+            raise ValueError("sweep_arc got a built ArcSensitivity: its method and grid_stride "
+                             "are fixed; build it with the ones you want instead")
+        model = j
+    else:
+        model = ArcSensitivity(j, method=method or "sqrt",
+                               grid_stride=1 if grid_stride is None else grid_stride)
+    n = sig_t.size
+    if batch_size is None:
+        batch_size = _chunk_size(model)
+    elif isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) \
+            or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    if n == 0:
+        return np.zeros((0, 3))
+    size = min(int(batch_size), n)
+    out = []
+    for a in range(0, n, size):
+        # Equal chunks (the last padded by repeating its final entry): one compilation.
+        idx = np.minimum(np.arange(a, a + size), n - 1)
+        res = sharded_map(lambda x, y: _sweep(model, x, y), sig_t[idx], sig_s[idx], shard=shard)
+        out.append(np.asarray(res)[: min(size, n - a)])
+    return np.concatenate(out)
 
 
 #: Names of the visibility outcomes, for reports.

@@ -1,0 +1,191 @@
+"""Fast sweeps on stored Jacobians: `ArcSensitivity`'s stored-information paths, its mapping,
+`sweep_arc`.
+
+One short arc (the construction of `tests/test_study.py`'s `arc` fixture). The paths that
+reduce the radiometric rows once — ``"sqrt"`` (square-root information update, the default)
+and ``"gram"`` (normal equations, Cholesky) — are checked against the QR path
+(`batch_covariance` on the whole whitened H) and against `analyse_arc` (`covariance_analysis`:
+its own column selection, 6 × 6 mapping and RTN rotation); the sub-grid average against the
+trapezoidal rule (numpy) on `analyse_arc`'s σ(t); gradients against central differences.
+"""
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import lumiojax as lj
+from lumiojax.frames import EarthOrientation
+from lumiojax.study import (
+    OCCULTATION,
+    ArcSensitivity,
+    StudyConfig,
+    analyse_arc,
+    arc_jacobians,
+    plan_arc,
+    sweep_arc,
+    with_parameters,
+)
+
+T0 = lj.time.tdb("2028-01-01T00:00:00")
+_CFG = StudyConfig(degree_earth=2, degree_moon=4, grid_step_s=1800.0)
+#: (timing noise [s], shape sigma [km]): nominal, and the extremes of both.
+SETTINGS = ((1.0, 0.1), (1e-3, 1e-4), (100.0, 10.0), (1e-3, 10.0), (100.0, 1e-4), (0.1, 0.01))
+SCENARIOS = ("radiometric", "radiometric+occultations")
+
+
+@pytest.fixture(scope="module")
+def J(eph):
+    eo, cat = EarthOrientation.build(eph.t_start, eph.t_stop), lj.load_catalog(6.0)
+    # As tests/test_study.py: 40,000 km out of the Earth–Moon line at the L2 distance, so the
+    # Earth stays clear of the camera boresight and occultations are visible.
+    m = np.asarray(eph.state("moon", T0, "earth"))
+    y0 = (1.0 + 61_350.0 / np.linalg.norm(m[:3])) * m
+    n = np.cross(m[:3], m[3:])
+    y0[:3] += 40_000.0 * n / np.linalg.norm(n)
+    plan = plan_arc(1, T0, T0 + 3 * 86400.0, y0, eph=eph, eo=eo, catalog=cat, config=_CFG)
+    J = arc_jacobians(plan, eph=eph, eo=eo, catalog=cat, config=_CFG)
+    assert int(np.sum((J.kind == OCCULTATION) & J.mask)) > 0
+    return J
+
+
+@pytest.fixture(scope="module")
+def analysed(J):
+    return analyse_arc(J)
+
+
+@eqx.filter_jit
+def _call(model, a, b):
+    return model(a, b)
+
+
+def _sweep_many(model):
+    st, ss = (np.array(x) for x in zip(*SETTINGS))
+    return sweep_arc(model, st, ss, shard=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shape_model", ["limb", "radius"])
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_stored_information_paths_equal_qr(J, scenario, shape_model):
+    Jx = with_parameters(J, dataclasses.replace(_CFG, shape_model=shape_model))
+    qr = _sweep_many(ArcSensitivity(Jx, scenario, method="qr"))
+    assert np.all(np.isfinite(qr)) and np.all(qr > 0)
+    for method in ("sqrt", "gram"):
+        got = _sweep_many(ArcSensitivity(Jx, scenario, method=method))
+        print(f"{scenario}, {shape_model}, {method}: max |{method}/qr - 1| = "
+              f"{np.max(np.abs(got / qr - 1)):.2e} over {len(SETTINGS)} settings; "
+              f"sigma R/T/N [m] at 1e-3 s: {got[1] * 1e3}")
+        np.testing.assert_allclose(got, qr, rtol=1e-8)
+    if scenario == "radiometric":
+        # No occultation row: the settings change nothing.
+        np.testing.assert_allclose(qr, np.broadcast_to(qr[0], qr.shape), rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_nominal_equals_covariance_analysis(J, analysed):
+    ref = np.asarray(analysed.average)[:, :3]
+    for k, scenario in enumerate(SCENARIOS):
+        model = ArcSensitivity(J, scenario)
+        assert model.method == "sqrt"
+        got = np.asarray(_call(model, 1.0, 0.1))
+        print(f"{scenario}: {got * 1e3} m, rel. diff {np.max(np.abs(got / ref[k] - 1)):.1e}")
+        np.testing.assert_allclose(got, ref[k], rtol=1e-8)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stride", [6, 7])
+def test_grid_stride_is_the_trapezoid_on_the_sub_grid(J, analysed, stride):
+    # Independent: analyse_arc's σ(t) on the full grid, sampled every `stride` epochs plus the
+    # last one, averaged with numpy's trapezoidal rule.
+    res = analysed
+    ts, sig = np.asarray(res.ts), np.asarray(res.sigma_rtn)[1, :, :3]
+    g = np.unique(np.append(np.arange(0, ts.size, stride), ts.size - 1))
+    want = np.trapezoid(sig[g], ts[g], axis=0) / (ts[g][-1] - ts[g][0])
+    model = ArcSensitivity(J, grid_stride=stride)
+    assert model.ts.shape == (g.size,) and float(model.ts[-1]) == ts[-1]
+    got = np.asarray(_call(model, 1.0, 0.1))
+    full = np.asarray(res.average)[1, :3]
+    print(f"stride {stride}: {g.size} epochs, {got * 1e3} m; vs the full grid "
+          f"{np.max(np.abs(got / full - 1)):.2e}")
+    np.testing.assert_allclose(got, want, rtol=1e-8)
+
+
+@pytest.mark.slow
+def test_sweep_equals_calls(J):
+    rng = np.random.default_rng(7)
+    st, ss = 10 ** rng.uniform(-2, 2, 7), 10 ** rng.uniform(-4, 0, 7)
+    model = ArcSensitivity(J)
+    one = np.stack([np.asarray(_call(model, a, b)) for a, b in zip(st, ss)])
+    # Chunks of 3 (the last padded), from the Jacobians and from a built model.
+    np.testing.assert_allclose(sweep_arc(J, st, ss, batch_size=3), one, rtol=1e-12)
+    np.testing.assert_allclose(sweep_arc(model, st, ss), one, rtol=1e-12)
+    assert sweep_arc(J, st[:0], ss[:0]).shape == (0, 3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["sqrt", "gram"])
+@pytest.mark.parametrize("shape_model", ["limb", "radius"])
+def test_gradient_equals_central_differences(J, shape_model, method):
+    Jx = with_parameters(J, dataclasses.replace(_CFG, shape_model=shape_model))
+    model = ArcSensitivity(Jx, method=method)
+
+    @eqx.filter_jit
+    def f(model, v):
+        return model(jnp.exp(v[0]), jnp.exp(v[1]))
+
+    x = np.array([0.0, math.log(0.1)])
+    g = np.asarray(eqx.filter_jit(lambda m, v: jax.jacfwd(lambda u: f(m, u))(v))(model, x))
+    h = 1e-4
+    fd = np.stack([(np.asarray(f(model, x + h * e)) - np.asarray(f(model, x - h * e))) / (2 * h)
+                   for e in np.eye(2)], axis=1)
+    print(f"{shape_model}, {method}: d sigma_RTN / d(ln sigma_t, ln sigma_shape) [m] {g.ravel() * 1e3}; "
+          f"FD {fd.ravel() * 1e3}")
+    assert np.all(np.isfinite(g)) and np.any(g != 0)
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max())
+
+
+# -- errors ----------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_constructor_errors(J):
+    for bad in (0, -6, 1.5, "6", True):
+        with pytest.raises(ValueError, match="grid_stride must be a positive integer"):
+            ArcSensitivity(J, grid_stride=bad)
+    with pytest.raises(ValueError, match="method='cholesky': use 'sqrt'"):
+        ArcSensitivity(J, method="cholesky")
+    with pytest.raises(ValueError, match="scenario 'occultations'"):
+        ArcSensitivity(J, "occultations")
+    radio = np.flatnonzero(J.mask & (J.kind != OCCULTATION))
+    sig = J.sigma_obs.copy()
+    sig[radio[3]] = 0.0
+    with pytest.raises(ValueError, match="positive and finite for every unmasked radiometric"):
+        ArcSensitivity(dataclasses.replace(J, sigma_obs=sig))
+    occ = np.flatnonzero(J.mask & (J.kind == OCCULTATION))
+    dEdt = J.dEdt.copy()
+    dEdt[occ[0]] = 0.0
+    with pytest.raises(ValueError, match="grazing"):
+        ArcSensitivity(dataclasses.replace(J, dEdt=dEdt))
+
+
+@pytest.mark.slow
+def test_call_and_sweep_errors(J):
+    model = ArcSensitivity(J)
+    with pytest.raises(Exception, match="occultation timing sigma must be positive"):
+        jax.block_until_ready(_call(model, -1.0, 0.1))
+    radius = ArcSensitivity(with_parameters(J, dataclasses.replace(_CFG, shape_model="radius")))
+    with pytest.raises(Exception, match="radius\\) sigma must be positive"):
+        jax.block_until_ready(_call(radius, 1.0, 0.0))
+    with pytest.raises(ValueError, match="its method and grid_stride are fixed"):
+        sweep_arc(model, [1.0], [0.1], grid_stride=6)
+    with pytest.raises(ValueError, match="batch_size must be a positive integer"):
+        sweep_arc(J, [1.0], [0.1], batch_size=0)
+    with pytest.raises(ValueError, match="one value per configuration"):
+        sweep_arc(J, [1.0, 2.0], [0.1])
+    with pytest.raises(ValueError, match="every shape_sigma_km must be positive"):
+        sweep_arc(J, [1.0], [-0.1])
