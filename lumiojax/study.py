@@ -1071,9 +1071,11 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
                      ["sweep", "shape_model", "star_sigma"] + _SWEEP_COLUMNS)
 
     # Figures like the paper's 4 (richest), 5 (poorest) and 6 (all cycles analysed).
-    by_occ = sorted(rows, key=lambda r: r["n_occultations"])
+    # max/min take the first cycle of a tie, as report.write_comparison does.
+    richest = max(rows, key=lambda r: r["n_occultations"])
+    poorest = min(rows, key=lambda r: r["n_occultations"])
     figs = {}
-    for label, r in (("richest", by_occ[-1]), ("poorest", by_occ[0])):
+    for label, r in (("richest", richest), ("poorest", poorest)):
         d, s = curves[r["cycle"]]
         name = f"sigma_rtn_cycle{r['cycle']:02d}_{label}.png"
         report.plot_sigma_rtn(out / name, d, {"radiometric": s[0],
