@@ -12,6 +12,7 @@ state's steps), which avoids pushing every column through the solver's machinery
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 
 import diffrax as dfx
@@ -296,6 +297,13 @@ def _twice(x):
     return x, x
 
 
+def _solve_defaults() -> dict:
+    # The solver options of `propagate_states` (its keyword defaults), for the callers that
+    # build a `_solve` of their own, so the defaults are stated once.
+    sig = inspect.signature(propagate_states)
+    return {k: p.default for k, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY}
+
+
 def state_transition(
     dynamics: Dynamics,
     y0: Float[Array, "6"],
@@ -428,8 +436,7 @@ def _state_jacobian(dynamics, free, fixed, t0, ts, propagate_kwargs):
     y0, sub = free
     xp, unravel = ravel_pytree(sub)
     phi0 = jnp.eye(6, 6 + xp.size)
-    opts = {"rtol": 1e-12, "atol": 1e-12, "dt0": 60.0, "max_steps": 4096, "solver": None,
-            "throw": True, **propagate_kwargs}
+    opts = {**_solve_defaults(), **propagate_kwargs}
     sol = _solve(_Variational(dynamics, fixed, unravel), (y0, phi0), t0, ts[-1], xp,
                  dfx.SaveAt(ts=ts), **opts)
     return sol.ys
