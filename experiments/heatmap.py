@@ -35,17 +35,18 @@ PAPER_POINTS = ((0.1, 0.1), (1.0, 0.1), (10.0, 0.1), (1.0, 0.01), (1.0, 1.0))
 def parse(argv=None):
     ap = C.arc_parser("heatmap", __doc__, AMONG)
     ap.add_argument("--n", type=int, default=32, help="grid points per axis")
-    ap.add_argument("--chunk", type=int, default=128, help="configurations per vmap call")
+    ap.add_argument("--chunk", type=int, default=128, help="configurations per compiled sweep call")
     return ap.parse_args(argv)
 
 
-def sweep_chunked(J, sig_t, sig_s, chunk, progress=True):
-    """`sweep_arc` in equal chunks (the last one padded): one compilation, bounded memory."""
+def sweep_chunked(model, sig_t, sig_s, chunk, progress=True):
+    """`sweep_arc` of one built `ArcSensitivity` in equal chunks (the last one padded: one
+    compilation), for a progress bar over the chunks."""
     n = sig_t.size
     out = []
-    for a in tqdm(range(0, n, chunk), desc="sweep (vmap chunks)", disable=not progress):
+    for a in tqdm(range(0, n, chunk), desc="sweep (chunks)", disable=not progress):
         idx = np.minimum(np.arange(a, a + chunk), n - 1)
-        out.append(sweep_arc(J, sig_t[idx], sig_s[idx])[: min(chunk, n - a)])
+        out.append(sweep_arc(model, sig_t[idx], sig_s[idx], batch_size=chunk)[: min(chunk, n - a)])
     return np.concatenate(out)
 
 
@@ -73,8 +74,10 @@ noise = np.geomspace(0.01, 30.0, args.n)  # [s]
 shape = np.geomspace(0.001, 3.0, args.n)  # [km]
 TT, SS = np.meshgrid(noise, shape, indexing="ij")
 with C.Timer(timings, "sweep_s"):
-    sig = sweep_chunked(J, TT.ravel(), SS.ravel(), args.chunk).reshape(args.n, args.n, 3)
-paper = sweep_arc(J, np.array([p[0] for p in PAPER_POINTS]),
+    # The model (the radiometric rows reduced once) is built once for every sweep below.
+    model = ArcSensitivity(J)
+    sig = sweep_chunked(model, TT.ravel(), SS.ravel(), args.chunk).reshape(args.n, args.n, 3)
+paper = sweep_arc(model, np.array([p[0] for p in PAPER_POINTS]),
                   np.array([p[1] for p in PAPER_POINTS]))
 rad = np.asarray(ArcSensitivity(J, "radiometric")(1.0, 0.1))  # no occultation rows
 viol = {c: C.monotone_violation(sig[:, :, k]) for k, c in enumerate("RTN")}
