@@ -12,15 +12,17 @@ and (b) warm: the best of `--repeats` further calls with the same shapes.
 
 Sweep: `--configs` configurations, log-uniform timing noise in [0.01, 100] s and Moon-shape
 sigma in [1e-4, 1] km, through `study.sweep_arc` (arc-averaged consider σ_R/T/N of the
-radiometric + occultations scenario, default per-event limb model): the default square-root
-information path (``method="sqrt"``) on the full 10-min grid (``grid_stride=1``) and hourly
-(``grid_stride=6``), the normal-equation path (``method="gram"``, full grid), and the QR path
+radiometric + occultations scenario, default per-event limb model): the default whitened path
+(``method="whitened"``) on the full 10-min grid (``grid_stride=1``) and hourly
+(``grid_stride=6``), the square-root information update (``method="sqrt"``) and the
+normal-equation path (``method="gram"``) on the full grid, and the QR path
 (``method="qr"``, `batch_covariance` per configuration) on the first `--qr-configs` of them,
 scaled linearly to `--configs`. Each is timed after compilation (its first call, minus the best
 later one, is reported as compile time), best of `--repeats`; the construction of the
 `ArcSensitivity` (the stored radiometric information, the RTN rows of Φ) is inside each
 `sweep_arc` call and is also timed alone. Prints the ratios sweep/base (warm and fresh) against
-the 1 % target, the largest relative differences stride 6 vs 1 and sqrt / gram vs QR, the condition
+the 1 % target, the largest relative differences stride 6 vs 1 and whitened / sqrt / gram vs QR,
+the condition
 number of the scaled information matrix, the device and the load average.
 """
 
@@ -134,8 +136,9 @@ def main(argv=None):
     sig_s = 10 ** rng.uniform(-4, 0, a.configs)  # [km]
     q = slice(0, a.qr_configs)
     runs = {}
-    for label, kw, sl in (("sqrt, stride 1", dict(grid_stride=1), slice(None)),
-                          ("sqrt, stride 6", dict(grid_stride=6), slice(None)),
+    for label, kw, sl in (("whitened, stride 1", dict(grid_stride=1), slice(None)),
+                          ("whitened, stride 6", dict(grid_stride=6), slice(None)),
+                          ("sqrt, stride 1", dict(method="sqrt"), slice(None)),
                           ("gram, stride 1", dict(method="gram"), slice(None)),
                           ("qr, stride 1", dict(method="qr"), q)):
         first, best, out = timed(lambda: sweep_arc(J, sig_t[sl], sig_s[sl], **kw), a.repeats)
@@ -146,9 +149,10 @@ def main(argv=None):
                            build_s=build, scaled_s=best * scale, out=out,
                            grid=int(model.ts.size), finite=bool(np.all(np.isfinite(out))))
     ok = all(r["finite"] for r in runs.values())
-    s1, s6, gr, qr = (runs[k]["out"] for k in runs)
-    d_stride = float(np.max(np.abs(s6 / s1 - 1)))
-    d_qr = float(np.max(np.abs(s1[q] / qr - 1)))
+    w1, w6, sq, gr, qr = (runs[k]["out"] for k in runs)
+    d_stride = float(np.max(np.abs(w6 / w1 - 1)))
+    d_qr = float(np.max(np.abs(w1[q] / qr - 1)))
+    d_sqrt = float(np.max(np.abs(sq[q] / qr - 1)))
     d_gram = float(np.max(np.abs(gr[q] / qr - 1)))
     model = ArcSensitivity(J)
     cond = {}
@@ -171,13 +175,13 @@ def main(argv=None):
           "'run s' includes building the ArcSensitivity, shown alone under 'build s')")
     print(f"target: {a.configs} configurations < 1 % of the base run")
     print(f"max |stride 6 / stride 1 - 1| over {a.configs} configurations: {d_stride:.2e}")
-    print(f"max |sqrt / qr - 1| over {a.qr_configs} configurations: {d_qr:.2e}; "
-          f"max |gram / qr - 1|: {d_gram:.2e}")
+    print(f"max |whitened / qr - 1| over {a.qr_configs} configurations: {d_qr:.2e}; "
+          f"max |sqrt / qr - 1|: {d_sqrt:.2e}; max |gram / qr - 1|: {d_gram:.2e}")
     for k, v in cond.items():
         print(f"cond(scaled information N_ss) at {k}: {v['N']:.3e}; diagonally equilibrated "
               f"{v['equilibrated']:.3e}")
     print(f"all finite: {ok}; example (1st configuration: {sig_t[0]:.3g} s, {sig_s[0] * 1e3:.3g} "
-          f"m) sigma R/T/N = {np.round(s1[0] * 1e3, 3)} m")
+          f"m) sigma R/T/N = {np.round(w1[0] * 1e3, 3)} m")
     print(f"load average (1, 5, 15 min) at start {load[0]}, at end {tuple(round(x, 2) for x in load[1])}"
           f" on {os.cpu_count()} CPUs")
 
@@ -186,7 +190,8 @@ def main(argv=None):
                    H_shape=list(J.H.shape), reference=how, setup_s=t_setup,
                    base_first_s=base_first, base_warm_s=base_warm, configs=a.configs,
                    qr_configs=a.qr_configs, max_rel_diff_stride6=d_stride,
-                   max_rel_diff_sqrt_qr=d_qr, max_rel_diff_gram_qr=d_gram,
+                   max_rel_diff_whitened_qr=d_qr, max_rel_diff_sqrt_qr=d_sqrt,
+                   max_rel_diff_gram_qr=d_gram,
                    condition_number=cond, loadavg=load,
                    sweeps={k: {kk: vv for kk, vv in r.items() if kk != "out"}
                            | {"ratio_warm": r["scaled_s"] / base_warm,

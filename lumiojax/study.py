@@ -497,6 +497,18 @@ def analyse_arc(j: ArcJacobians):
     )
 
 
+def _solve_rt(R, b) -> np.ndarray:
+    # X with Rᵀ X = b for an upper-triangular R (host set-up, float64).
+    return np.asarray(jsl.solve_triangular(jnp.asarray(R), jnp.asarray(b), trans="T", lower=False))
+
+
+#: Blocks of epochs that the whitened path maps with their own trailing columns.
+_MAP_BLOCKS = 8
+
+#: `ArcSensitivity`'s paths to the consider covariance (the first is the default).
+METHODS = ("whitened", "sqrt", "gram", "qr")
+
+
 class ArcSensitivity(eqx.Module):
     r"""One arc's consider σ as a pure, differentiable function of its noise settings.
 
@@ -522,7 +534,22 @@ class ArcSensitivity(eqx.Module):
     reduced once, in the constructor, and a call adds the occultation rows $\tilde H_o$ with
     weights $w_i = m_i/\sigma_i^2$:
 
-    - ``method="sqrt"`` (default; square-root information update): the constructor keeps the
+    - ``method="whitened"`` (default): the constructor factors the radiometric rows with a
+      prior row for every solve-for parameter, $[\tilde H_r; I\;0] \to [R_w\;Z_w]$, and
+      carries the occultation rows and the mapping rows into the basis $\tilde x = R_w x$ in
+      which that information is the identity: $\bar A_o = \tilde H_{o,s} R_w^{-1}$,
+      $\Psi(t) = \phi_s(t) D_s R_w^{-1}$. A call forms $N = I + \bar A_o^T W_o \bar A_o$
+      (plus $(1/f^2 - 1)\,r r^T$, $r = R_w^{-T} e_k$, when the one-radius model's sigma is $f$
+      times the stored one), $G = Z_w + \bar A_o^T W_o \tilde H_{o,c}$, one Cholesky
+      factor of $N$, $K = N^{-1}G$ and $M = N^{-1} + K K^T$; the position variances are
+      $\mathrm{diag}(\Psi M \Psi^T)$ plus the mapped consider terms with $\phi S d_c = -\Psi K$.
+      Nothing of size $n_s + m_o$ is factored per call, and $N$ is only as ill-conditioned as
+      the occultations' information relative to the radiometric one. The solve-for columns
+      are ordered latest stochastic batch first, so that $\Psi(t)$ is exactly zero in the
+      columns of the batches after $t$ ($R_w^{-1}$ is upper triangular); the map of each of
+      8 blocks of epochs uses only its trailing columns (on a 15-day cycle ~40 % of the
+      products). Agrees with the QR path to ~1e-12 on the test arc, 3e-10 on cycle 14.
+    - ``method="sqrt"`` (square-root information update): the constructor keeps the
       first $n_s$ rows $[R_r\;Z_r]$ of the QR factor of $\begin{bmatrix}\tilde H_r\\
       I_s\;0\end{bmatrix}$; a call takes the QR of the small stack
       $\begin{bmatrix}R_r & Z_r\\ W_o^{1/2}\tilde H_{o,s} & W_o^{1/2}\tilde H_{o,c}\end{bmatrix}$
@@ -554,7 +581,7 @@ class ArcSensitivity(eqx.Module):
 
     - `j`: an `ArcJacobians`.
     - `scenario`: ``"radiometric"`` or ``"radiometric+occultations"`` (default).
-    - `method`: ``"sqrt"`` (default), ``"gram"`` or ``"qr"`` (above).
+    - `method`: ``"whitened"`` (default), ``"sqrt"``, ``"gram"`` or ``"qr"`` (above).
     - `grid_stride`: use every k-th epoch of the mapping grid (the last epoch always kept) and
       average on that sub-grid (trapezoidal rule); 1 (default) is exact, 6 on the 10-min grid
       is hourly, for cheaper sweeps.
@@ -583,6 +610,12 @@ class ArcSensitivity(eqx.Module):
     occ_rate: Array  # (mo,) |dE/dt| [km/s] (1 on masked rows)
     d_s: Array  # (ns,) a priori sigmas of the solve-for columns
     d_c: Array  # (nc,) a priori sigmas of the consider columns
+    # -- whitened path: everything in the basis that makes the radiometric information I -----
+    wh_occ: Array  # (mo, ns) Ã_o = (occultation rows × D_s) R_w⁻¹
+    wh_root_c: Array  # (ns, nc) Z_w: consider columns of the factor with every prior row
+    wh_radius: Array  # (ns,) R_w⁻ᵀ e_k of a solve-for radius (one-radius model), else zeros
+    wh_phi: Array  # (grid, 3, ns) Ψ = φ_s D_s R_w⁻¹
+    wh_blocks: tuple = eqx.field(static=True)  # (first epoch, end epoch, first non-zero column)
     # -- mapping --------------------------------------------------------------------------------
     phi_s: Array  # (grid, 3, ns) RTN position rows of Φ_s
     phi_c: Array  # (grid, 3, nmc) RTN position rows of Φ of the mapped consider columns
@@ -597,14 +630,16 @@ class ArcSensitivity(eqx.Module):
     grid_stride: int = eqx.field(static=True)
 
     def __init__(self, j: ArcJacobians, scenario: str = "radiometric+occultations", *,
-                 method: str = "sqrt", grid_stride: int = 1):
+                 method: str = "whitened", grid_stride: int = 1):
         scen = _scenarios(j)
         if scenario not in scen:
             raise ValueError(f"scenario {scenario!r}: use one of {sorted(scen)}")
-        if method not in ("sqrt", "gram", "qr"):
-            raise ValueError(f"method={method!r}: use 'sqrt' (square-root information update of "
-                             "the stored radiometric factor, default), 'gram' (normal equations "
-                             "on the stored radiometric information) or 'qr' (batch_covariance)")
+        if method not in METHODS:
+            raise ValueError(f"method={method!r}: use 'whitened' (occultation rows in the basis "
+                             "where the stored radiometric information is the identity, "
+                             "default), 'sqrt' (square-root information update of the stored "
+                             "radiometric factor), 'gram' (normal equations on the stored "
+                             "radiometric information) or 'qr' (batch_covariance)")
         if (isinstance(grid_stride, bool) or not isinstance(grid_stride, (int, np.integer))
                 or grid_stride < 1):
             raise ValueError(f"grid_stride must be a positive integer (map every k-th grid "
@@ -692,7 +727,48 @@ class ArcSensitivity(eqx.Module):
         self.phi_c = jnp.asarray(M @ phi_c[g, :3][:, :, list(self.mapped_consider)])
         self.ts = jnp.asarray(np.asarray(j.grid_ts, dtype=float)[g])
 
+        # -- whitened path: the basis x̃ = R_w x in which the radiometric + a priori information
+        # is the identity. [R_w Z_w] is the factor of [Ã_r; every prior row] (a solve-for
+        # radius at its stored sigma: a call changes that prior by a rank-one term). The
+        # solve-for columns are ordered by the epoch from which they move the state, latest
+        # first (never: first); R_w⁻¹ being upper triangular, Ψ(t) = φ_s(t) D_s R_w⁻¹ is then
+        # exactly zero in the leading columns of the stochastic batches that start after t,
+        # and each block of epochs is mapped with its trailing columns only.
+        rows_s = np.asarray(self.phi_s) * d[:ns]  # (grid, 3, ns)
+        moves = np.any(rows_s != 0, axis=1)
+        first = np.where(moves.any(axis=0), np.argmax(moves, axis=0), moves.shape[0])
+        perm = np.argsort(-first, kind="stable")
+        Ap = np.concatenate([A[:, :ns][:, perm], A[:, ns:]], axis=1)
+        root_w = np.linalg.qr(np.concatenate([Ap, np.eye(ns, cols.size)]), mode="r")[:ns]
+        R_w = root_w[:, :ns]
+        if not np.all(np.abs(np.diagonal(R_w)) > 0):
+            raise ValueError("the radiometric + a priori information of the solve-for "
+                             "parameters is singular; check the a priori sigmas")
+        self.wh_root_c = jnp.asarray(root_w[:, ns:])
+        # Ã_o = H_o R_w⁻¹ by one triangular solve (R_wᵀ Ã_oᵀ = H_oᵀ); the same for Ψ.
+        self.wh_occ = jnp.asarray(_solve_rt(R_w, Ho[:, :ns][:, perm].T).T)
+        e_k = np.zeros(ns)
+        if self.radius_pos is not None and self.radius_pos < ns:
+            e_k[int(np.flatnonzero(perm == self.radius_pos)[0])] = 1.0
+            e_k = _solve_rt(R_w, e_k)
+        self.wh_radius = jnp.asarray(e_k)
+        n_map = rows_s.shape[0]
+        psi = _solve_rt(R_w, rows_s.reshape(-1, ns)[:, perm].T).T.reshape(n_map, 3, ns)
+        self.wh_phi = jnp.asarray(psi)
+        moved = np.any(psi != 0, axis=1)
+        lead = np.where(moved.any(axis=1), np.argmax(moved, axis=1), ns)  # zero columns
+        blocks = []
+        for e in np.array_split(np.arange(n_map), min(_MAP_BLOCKS, n_map)):
+            c0 = int(lead[e].min())
+            if blocks and blocks[-1][2] == c0:
+                blocks[-1] = (blocks[-1][0], int(e[-1]) + 1, c0)
+            else:
+                blocks.append((int(e[0]), int(e[-1]) + 1, c0))
+        self.wh_blocks = tuple(blocks)
+
     def __call__(self, occultation_sigma_s, shape_sigma_km, row_weight=None):
+        if row_weight is None and self.method == "whitened":
+            return self._whitened(occultation_sigma_s, shape_sigma_km)
         if row_weight is None and self.method == "sqrt":
             Pc, S, dc = self._sqrt(occultation_sigma_s, shape_sigma_km)
         elif row_weight is None and self.method == "gram":
@@ -775,6 +851,44 @@ class ArcSensitivity(eqx.Module):
         _, Pc, S = _assemble(Pt, -Rinv @ (Q.T @ Xc), d_s, d_c, None, None)
         return Pc, S, d_c
 
+    def _whitened(self, occultation_sigma_s, shape_sigma_km):
+        # In the basis x̃ = R_w x (x column-scaled) the radiometric + a priori information is I,
+        # so the information of one call is N = I + Ã_oᵀ W Ã_o (+ the radius prior's change),
+        # the consider cross term G = Z_w + Ã_oᵀ W B_o, and the consider covariance of x̃ is
+        # M = N⁻¹ + (N⁻¹G)(N⁻¹G)ᵀ; its map is diag(Ψ M Ψᵀ) with the stored Ψ = φ_s D_s R_w⁻¹.
+        rw, f = self._weights(occultation_sigma_s, shape_sigma_km)
+        ns, d_c = self.d_s.size, self.d_c
+        Aw = self.wh_occ * rw[:, None]
+        N = jnp.eye(ns) + Aw.T @ Aw
+        G = self.wh_root_c + Aw.T @ (self.occ_c * rw[:, None])
+        if f is not None:
+            fk = f[self.radius_pos]
+            if self.radius_pos < ns:
+                # Prior information of the scaled radius: 1 stored, 1/f² asked.
+                N = N + (1.0 / fk**2 - 1.0) * jnp.outer(self.wh_radius, self.wh_radius)
+            else:
+                # A consider radius: its column scales with its sigma.
+                G = G * f[ns:][None, :]
+                d_c = d_c * f[ns:]
+        C = jnp.linalg.cholesky(N)
+        Ci = jsl.solve_triangular(C, jnp.eye(ns), lower=True)
+        Ninv = Ci.T @ Ci
+        K = Ninv @ G
+        Mx = Ninv + K @ K.T
+        g = self.wh_phi.shape[0]
+        parts = []
+        for e0, e1, c0 in self.wh_blocks:  # the exactly-zero leading columns left out
+            psi = self.wh_phi[e0:e1, :, c0:].reshape(-1, ns - c0)
+            parts.append(jnp.sum((psi @ Mx[c0:, c0:]) * psi, axis=-1))
+        var = jnp.concatenate(parts).reshape(g, 3)
+        mc = np.asarray(self.mapped_consider, dtype=int)
+        if mc.size:
+            # φ S d_c = −Ψ K on the mapped consider columns (S unscaled, d_c their sigmas).
+            CS = -jnp.einsum("gin,nk->gik", self.wh_phi, K[:, mc])
+            var = var + jnp.einsum("gik,k->gi", 2.0 * CS * self.phi_c,
+                                   d_c[mc]) + jnp.einsum("gik,k->gi", self.phi_c**2, d_c[mc]**2)
+        return arc_average(jnp.sqrt(jnp.maximum(var, 0.0)), self.ts)
+
     def _gram(self, occultation_sigma_s, shape_sigma_km):
         Nss, Nsc, d_s, d_c = self._scaled(occultation_sigma_s, shape_sigma_km)
         Pt = _inv_spd_cholesky(Nss)
@@ -786,7 +900,8 @@ class ArcSensitivity(eqx.Module):
         r"""The column-scaled information matrix $\tilde N_{ss}$ of one setting.
 
         $\tilde N_{ss} = D_s H_s^T W H_s D_s + I$ (as the ``"gram"`` path forms it), whose
-        Cholesky factor is $R^T$ of the ``"sqrt"`` path;
+        Cholesky factor is $R^T$ of the ``"sqrt"`` path (the ``"whitened"`` path factors
+        $R_w^{-T}\tilde N_{ss}R_w^{-1}$);
         e.g. ``jnp.linalg.cond(model.scaled_information(1.0, 0.1))`` for its condition
         number. Arguments as the call (no row weights); dimensionless.
         """
@@ -851,7 +966,7 @@ def sweep_arc(j: ArcJacobians | ArcSensitivity, occultation_sigma_s, shape_sigma
       `grid_stride` are its own and must not be given).
     - `occultation_sigma_s` [s], `shape_sigma_km` [km]: (k,) the configurations.
     - `shard`: split chunks over the visible devices.
-    - `method`, `grid_stride`: passed to `ArcSensitivity` (defaults ``"sqrt"``, 1).
+    - `method`, `grid_stride`: passed to `ArcSensitivity` (defaults ``"whitened"``, 1).
     - `batch_size`: configurations per compiled call (default: from a 256 MiB budget of
       intermediates).
 
@@ -873,7 +988,7 @@ def sweep_arc(j: ArcJacobians | ArcSensitivity, occultation_sigma_s, shape_sigma
                              "are fixed; build it with the ones you want instead")
         model = j
     else:
-        model = ArcSensitivity(j, method=method or "sqrt",
+        model = ArcSensitivity(j, method=method or METHODS[0],
                                grid_stride=1 if grid_stride is None else grid_stride)
     n = sig_t.size
     if batch_size is None:

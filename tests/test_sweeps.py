@@ -2,8 +2,9 @@
 `sweep_arc`.
 
 One short arc (the construction of `tests/test_study.py`'s `arc` fixture). The paths that
-reduce the radiometric rows once — ``"sqrt"`` (square-root information update, the default)
-and ``"gram"`` (normal equations, Cholesky) — are checked against the QR path
+reduce the radiometric rows once — ``"whitened"`` (the occultation rows in the basis where the
+radiometric information is the identity, the default), ``"sqrt"`` (square-root information
+update) and ``"gram"`` (normal equations, Cholesky) — are checked against the QR path
 (`batch_covariance` on the whole whitened H) and against `analyse_arc` (`covariance_analysis`:
 its own column selection, 6 × 6 mapping and RTN rotation); the sub-grid average against the
 trapezoidal rule (numpy) on `analyse_arc`'s σ(t); gradients against central differences.
@@ -75,7 +76,7 @@ def test_stored_information_paths_equal_qr(J, scenario, shape_model):
     Jx = with_parameters(J, dataclasses.replace(_CFG, shape_model=shape_model))
     qr = _sweep_many(ArcSensitivity(Jx, scenario, method="qr"))
     assert np.all(np.isfinite(qr)) and np.all(qr > 0)
-    for method in ("sqrt", "gram"):
+    for method in ("whitened", "sqrt", "gram"):
         got = _sweep_many(ArcSensitivity(Jx, scenario, method=method))
         print(f"{scenario}, {shape_model}, {method}: max |{method}/qr - 1| = "
               f"{np.max(np.abs(got / qr - 1)):.2e} over {len(SETTINGS)} settings; "
@@ -87,11 +88,39 @@ def test_stored_information_paths_equal_qr(J, scenario, shape_model):
 
 
 @pytest.mark.slow
+def test_consider_radius_equals_qr(J):
+    # The one-radius model with the radius moved to consider: a call rescales its column.
+    Jx = with_parameters(J, dataclasses.replace(_CFG, shape_model="radius"))
+    Jx = dataclasses.replace(Jx, parameters=Jx.parameters.with_role("moon_radius", "consider"))
+    qr = _sweep_many(ArcSensitivity(Jx, method="qr"))
+    for method in ("whitened", "sqrt"):
+        got = _sweep_many(ArcSensitivity(Jx, method=method))
+        err = np.max(np.abs(got / qr - 1))
+        print(f"consider radius, {method}: max |{method}/qr - 1| = {err:.2e}")
+        np.testing.assert_allclose(got, qr, rtol=1e-8)
+    # The radius sigma matters: the σ differ between its extreme settings (same timing noise).
+    assert not np.allclose(qr[1], qr[3], rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_whitened_map_drops_only_zero_columns(J):
+    # The columns each block of epochs leaves out of the map are exactly zero there, and the
+    # causal ordering (latest stochastic batch first) does leave some out.
+    model = ArcSensitivity(J)
+    psi = np.asarray(model.wh_phi)
+    assert model.wh_blocks[0][0] == 0 and model.wh_blocks[-1][1] == psi.shape[0]
+    assert all(a[1] == b[0] for a, b in zip(model.wh_blocks, model.wh_blocks[1:]))
+    for e0, e1, c0 in model.wh_blocks:
+        assert np.all(psi[e0:e1, :, :c0] == 0)
+    assert max(c0 for _, _, c0 in model.wh_blocks) > 0
+
+
+@pytest.mark.slow
 def test_nominal_equals_covariance_analysis(J, analysed):
     ref = np.asarray(analysed.average)[:, :3]
     for k, scenario in enumerate(SCENARIOS):
         model = ArcSensitivity(J, scenario)
-        assert model.method == "sqrt"
+        assert model.method == "whitened"
         got = np.asarray(_call(model, 1.0, 0.1))
         print(f"{scenario}: {got * 1e3} m, rel. diff {np.max(np.abs(got / ref[k] - 1)):.1e}")
         np.testing.assert_allclose(got, ref[k], rtol=1e-8)
@@ -128,7 +157,7 @@ def test_sweep_equals_calls(J):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["sqrt", "gram"])
+@pytest.mark.parametrize("method", ["whitened", "sqrt", "gram"])
 @pytest.mark.parametrize("shape_model", ["limb", "radius"])
 def test_gradient_equals_central_differences(J, shape_model, method):
     Jx = with_parameters(J, dataclasses.replace(_CFG, shape_model=shape_model))
@@ -157,7 +186,7 @@ def test_constructor_errors(J):
     for bad in (0, -6, 1.5, "6", True):
         with pytest.raises(ValueError, match="grid_stride must be a positive integer"):
             ArcSensitivity(J, grid_stride=bad)
-    with pytest.raises(ValueError, match="method='cholesky': use 'sqrt'"):
+    with pytest.raises(ValueError, match="method='cholesky': use 'whitened'"):
         ArcSensitivity(J, method="cholesky")
     with pytest.raises(ValueError, match="scenario 'occultations'"):
         ArcSensitivity(J, "occultations")
