@@ -22,13 +22,16 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 import optimistix as optx
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Float
 
 from . import _checks
 from .dynamics import Dynamics, Params
 
 __all__ = [
+    "LinearTrajectory",
     "Trajectory",
+    "linearised",
     "propagate",
     "propagate_states",
     "state_jacobian",
@@ -53,19 +56,7 @@ class Trajectory(eqx.Module):
 
     def state(self, t) -> Float[Array, "6"]:
         """Geocentric ICRF state (km, km/s) at epoch `t` [TDB s] within ``[t0, t1]``."""
-        t = jnp.asarray(t, dtype=float)
-        if t.ndim != 0:
-            raise ValueError(f"Trajectory.state takes one epoch, got shape {t.shape}; use jax.vmap")
-        # Tolerance of 1 µs at the ends keeps float rounding of arc bounds from tripping the check.
-        t = eqx.error_if(
-            t,
-            (t < self.t0 - 1e-6) | (t > self.t1 + 1e-6) | ~jnp.isfinite(t),
-            "epoch outside the propagated arc; propagate over an interval that covers it",
-        )
-        # Clip only what lies outside (the 1-µs slack): jnp.clip's derivative is 1/2 at a bound,
-        # which would halve d state/dt exactly at t0 or t1.
-        inside = (t >= self.t0) & (t <= self.t1)
-        return self.solution.evaluate(jnp.where(inside, t, jnp.clip(t, self.t0, self.t1)))
+        return self.solution.evaluate(_arc_epoch(t, self.t0, self.t1, "Trajectory"))
 
     def position(self, t) -> Float[Array, "3"]:
         """Geocentric ICRF position [km] at `t`."""
@@ -79,6 +70,108 @@ class Trajectory(eqx.Module):
     def num_steps(self):
         """Accepted solver steps."""
         return self.solution.stats["num_accepted_steps"]
+
+
+def _arc_epoch(t, t0, t1, what: str):
+    # One epoch inside the arc (an error outside), clipped within its 1-µs slack.
+    t = jnp.asarray(t, dtype=float)
+    if t.ndim != 0:
+        raise ValueError(f"{what}.state takes one epoch, got shape {t.shape}; use jax.vmap")
+    # Tolerance of 1 µs at the ends keeps float rounding of arc bounds from tripping the check.
+    t = eqx.error_if(
+        t,
+        (t < t0 - 1e-6) | (t > t1 + 1e-6) | ~jnp.isfinite(t),
+        "epoch outside the propagated arc; propagate over an interval that covers it",
+    )
+    # Clip only what lies outside (the 1-µs slack): jnp.clip's derivative is 1/2 at a bound,
+    # which would halve d state/dt exactly at t0 or t1.
+    inside = (t >= t0) & (t <= t1)
+    return jnp.where(inside, t, jnp.clip(t, t0, t1))
+
+
+class LinearTrajectory(eqx.Module):
+    r"""A trajectory linear in its parameters: $x(t) = y(t) + \Phi(t)\,\delta p$.
+
+    $y(t)$ and $\Phi(t) = \partial y(t)/\partial p$ are the dense output of one solve of the
+    variational equations (`linearised`), so `state(t)` at ``dp = 0`` is the reference state and
+    its derivative with respect to `dp` is the exact Jacobian of the solve. Anything built on
+    `state(t)` (light time, Doppler, occultation roots) then gets its Jacobian with respect to
+    every column from one `jax.jacfwd` over `dp`, without carrying the columns through the
+    solver. Away from ``dp = 0`` it is the first-order model, not a re-propagation.
+
+    **Fields:** `t0`, `t1` [TDB s]; `solution` (dense `diffrax.Solution` of the packed
+    $(y, \Phi)$); `dp` (the parameter offset, flat, in the order of `linearised`'s names).
+    """
+
+    t0: Float[Array, ""]
+    t1: Float[Array, ""]
+    solution: dfx.Solution
+    dp: Float[Array, " p"]
+
+    def state(self, t) -> Float[Array, "6"]:
+        """Geocentric ICRF state (km, km/s) at epoch `t` [TDB s] within ``[t0, t1]``."""
+        return _linear_state(_arc_epoch(t, self.t0, self.t1, "LinearTrajectory"), self.dp,
+                             *eqx.partition(self.solution, eqx.is_array))
+
+    def jacobian(self, t) -> Float[Array, "6 p"]:
+        r"""$\Phi(t) = \partial x(t)/\partial p$ at `t`."""
+        z = self.solution.evaluate(_arc_epoch(t, self.t0, self.t1, "LinearTrajectory"))
+        return z[6:].reshape(6, self.dp.size)
+
+    def position(self, t) -> Float[Array, "3"]:
+        """Geocentric ICRF position [km] at `t`."""
+        return self.state(t)[:3]
+
+    def states(self, ts) -> Float[Array, "n 6"]:
+        """States at many epochs (vmapped `state`)."""
+        return jax.vmap(self.state)(jnp.asarray(ts, dtype=float))
+
+
+def _linear_state(t, dp, sol_dyn, sol_static):
+    # y(t) + Φ(t) dp, with its JVP written out: the time derivative of the interpolant (all
+    # 6 (1 + p) components) is formed once per evaluation, not once per tangent direction, so
+    # under `jax.jacfwd` over dp each column costs a (6, p) product, not a 6 (1 + p) derivative.
+    n = dp.size
+
+    def z_at(tt, d):
+        return eqx.combine(d, sol_static).evaluate(tt)
+
+    @jax.custom_jvp
+    def f(tt, dp, d):
+        z = z_at(tt, d)
+        return z[:6] + z[6:].reshape(6, n) @ dp
+
+    def f_jvp(primals, tangents):
+        tt, dp, d = primals
+        t_dot, dp_dot, d_dot = tangents
+        z, z_t = jax.jvp(lambda s: z_at(s, d), (tt,), (jnp.ones_like(tt),))
+        phi = z[6:].reshape(6, n)
+        out = z[:6] + phi @ dp
+        tan = jnp.zeros(6)
+        if not isinstance(t_dot, SymbolicZero):
+            tan = tan + (z_t[:6] + z_t[6:].reshape(6, n) @ dp) * t_dot
+        if not isinstance(dp_dot, SymbolicZero):
+            tan = tan + phi @ dp_dot
+        zero = lambda x: isinstance(x, SymbolicZero)  # noqa: E731
+        leaves, tree = jtu.tree_flatten(d)
+        dots = jtu.tree_leaves(d_dot, is_leaf=zero)
+        live = [i for i, x in enumerate(dots) if not zero(x)]
+        if live:
+            # The solution itself differentiated (e.g. through `_linearised`): a JVP in the
+            # leaves that carry tangents only (instantiated zeros would meet the inf padding
+            # of the dense buffers).
+            def z_of(*xs):
+                ls = list(leaves)
+                for i, x in zip(live, xs):
+                    ls[i] = x
+                return z_at(tt, jtu.tree_unflatten(tree, ls))
+
+            z_d = jax.jvp(z_of, tuple(leaves[i] for i in live), tuple(dots[i] for i in live))[1]
+            tan = tan + z_d[:6] + z_d[6:].reshape(6, n) @ dp
+        return out, tan
+
+    f.defjvp(f_jvp, symbolic_zeros=True)
+    return f(t, dp, sol_dyn)
 
 
 def propagate(
@@ -272,6 +365,8 @@ class _Variational(eqx.Module):
     dynamics: Dynamics
     fixed: dict
     unravel: callable = eqx.field(static=True)
+    # (fixed, free) -> params; default: the free top-level keys replace the fixed ones.
+    merge: callable = eqx.field(static=True, default=None)
 
     @property
     def jump_ts(self):
@@ -280,8 +375,9 @@ class _Variational(eqx.Module):
     def __call__(self, t, z, xp):
         y, phi = z
         r, v = y[:3], y[3:]
+        merge = self.merge or (lambda fixed, free: {**fixed, **free})
         acc = lambda rr, vv, q: self.dynamics(t, jnp.concatenate([rr, vv]),
-                                              {**self.fixed, **self.unravel(q)})[3:]
+                                              merge(self.fixed, self.unravel(q)))[3:]
         # ṙ = v, so the position rows of Φ̇ are Φ's velocity rows; only ∂a/∂r (3 directions)
         # and, for velocity-dependent models (1PN), ∂a/∂v are linearised.
         a_r, a = jax.jacfwd(lambda rr: _twice(acc(rr, v, xp)), has_aux=True)(r)
@@ -440,3 +536,58 @@ def _state_jacobian(dynamics, free, fixed, t0, ts, propagate_kwargs):
     sol = _solve(_Variational(dynamics, fixed, unravel), (y0, phi0), t0, ts[-1], xp,
                  dfx.SaveAt(ts=ts), **opts)
     return sol.ys
+
+
+def linearised(
+    dynamics: Dynamics,
+    y0: Float[Array, "6"],
+    t0: float,
+    t1: float,
+    params: Params | None = None,
+    wrt: Sequence[str] | None = None,
+    **propagate_kwargs,
+) -> tuple[LinearTrajectory, list[str]]:
+    r"""The arc and its Jacobian as one dense `LinearTrajectory`, with column names.
+
+    One solve of the variational equations of `state_jacobian` with dense output: `state(t)`
+    of the result is the propagated state at any epoch of ``[t0, t1]``, and its derivative with
+    respect to the trajectory's `dp` (zero) is $\partial x(t)/\partial(y_0, p)$. So
+    ``jax.jacfwd(lambda dp: h(eqx.tree_at(lambda tr: tr.dp, traj, dp)))(traj.dp)`` is the
+    Jacobian of any observable `h` built on the trajectory, equal to `jax.jacfwd` through
+    `propagate` to rounding and far cheaper with many columns (the study's 152).
+
+    **Arguments:** as `state_jacobian` (no `ts`); `propagate_kwargs` as `propagate`
+    (`rtol`, `atol`, `max_steps`, ...). The dense buffer holds `max_steps` steps of
+    6 (1 + p) components.
+
+    **Returns:**
+
+    `(trajectory, names (6 + p,))`.
+    """
+    params = dynamics.default_params() if params is None else params
+    if wrt is None:
+        wrt = [k for k in params if not k.endswith(("_C", "_S"))]
+    missing = [k for k in wrt if k not in params]
+    if missing:
+        raise ValueError(
+            f"cannot differentiate with respect to {missing}: params has {list(params)}"
+        )
+    free = (jnp.asarray(y0, dtype=float), {k: params[k] for k in wrt})
+    fixed = {k: v for k, v in params.items() if k not in wrt}
+    traj = _linearised(dynamics, free, fixed, jnp.asarray(t0, dtype=float),
+                       jnp.asarray(t1, dtype=float), None, propagate_kwargs)
+    return traj, flatten_names({"y0": free[0]}) + flatten_names(free[1])
+
+
+@eqx.filter_jit
+def _linearised(dynamics, free, fixed, t0, t1, merge, propagate_kwargs):
+    # `merge` (static): how the free parameters enter the fixed ones (default: top-level keys).
+    from jax.flatten_util import ravel_pytree
+
+    y0, sub = free
+    xp, unravel = ravel_pytree(sub)
+    phi0 = jnp.eye(6, 6 + xp.size)
+    opts = {**_solve_defaults(), **propagate_kwargs}
+    sol = _solve(_Variational(dynamics, fixed, unravel, merge), (y0, phi0), t0, t1, xp,
+                 dfx.SaveAt(dense=True, t1=True), **opts)
+    return LinearTrajectory(t0, t1, sol, jnp.zeros(6 + xp.size))

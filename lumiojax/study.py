@@ -9,8 +9,11 @@ For one arc (a science cycle):
 2. **Jacobians** (autodiff only): the stacked observables — two-way range and Doppler rows, then
    occultation times — as a function of every parameter, differentiated with `jax.jacfwd` in two
    passes that share nothing but the reference: the *dynamical* parameters (initial state, SRP
-   scale, stochastic batches, GM of the Earth and Moon) through `propagate` (forward-mode
-   through diffrax), which also gives Φ(t) = ∂x(t)/∂p on the mapping grid; and the
+   scale, stochastic batches, GM of the Earth and Moon) through the propagation — one dense
+   solve of the variational equations (`propagation.linearised`), the observables
+   differentiated through its `LinearTrajectory` y(t) + Φ(t)·δp at δp = 0, the same Jacobian as
+   `jax.jacfwd` through `propagate` (to 1e-14 on cycle 14) at a quarter of the cost — which
+   also gives Φ(t) = ∂x(t)/∂p on the mapping grid; and the
    *measurement* parameters (Moon radius, star directions, stations, media, EOP) on the fixed
    reference trajectory. Event times are differentiated by the implicit function theorem.
 3. **Covariance** (`estimation.covariance_analysis`): radiometric-only and
@@ -47,7 +50,7 @@ from .measurements.range import default_params as radiometric_params
 from .measurements.range import noise_sigmas
 from .occultation import Star, find_events, occultation_time
 from .parallel import sharded_map
-from .propagation import flatten_names, propagate
+from .propagation import _linearised, flatten_names, propagate
 from .stars import T_HIPPARCOS, star_direction
 from .stations import DEFAULT_PASSES, DOPPLER, ESTRACK, RANGE, build_schedule
 from .visibility import REASONS, VisibilityRules, event_visibility, summarise
@@ -318,22 +321,28 @@ def _with_primal(f):
     return g
 
 
+def _merge_dynamical(base, sub):
+    # The free dynamical parameters into the model's: a subset of the GMs, the rest whole.
+    return {**base, **sub, "gm": {**base["gm"], **sub["gm"]}}
+
+
 @eqx.filter_jit
 def _dynamical_jacobian(dyn, free, t0, t1, grid, arc, eph, eo, stations, rtol, atol):
-    # Pass 1: everything the dynamics touches, differentiated through the propagation.
-    x, unravel = ravel_pytree(free)
+    # Pass 1: everything the dynamics touches. One dense solve of the variational equations
+    # gives y(t) and Φ(t) = ∂y(t)/∂x for every column x; the observables are differentiated
+    # (jax.jacfwd) through the trajectory y(t) + Φ(t)·dx at dx = 0, which is the Jacobian
+    # through the propagation without carrying each column through the solver.
     base = dyn.default_params()
     pm0 = radiometric_params(stations)
     zeros = jnp.zeros(arc["lower"].shape[0])
+    lin = _linearised(dyn, free, base, t0, t1, _merge_dynamical, dict(rtol=rtol, atol=atol))
 
-    def h(x):
-        y0, sub = unravel(x)
-        params = {**base, **sub, "gm": {**base["gm"], **sub["gm"]}}
-        traj = propagate(dyn, y0, t0, t1, params, rtol=rtol, atol=atol)
+    def h(dx):
+        traj = eqx.tree_at(lambda tr: tr.dp, lin, dx)
         obs = _observables(traj, pm0, constants.R_MOON, zeros, zeros, arc, eph, eo, stations)
         return obs, traj.states(grid)
 
-    (H, phi), (obs, states) = jax.jacfwd(_with_primal(h), has_aux=True)(x)
+    (H, phi), (obs, states) = jax.jacfwd(_with_primal(h), has_aux=True)(lin.dp)
     return H, phi, states
 
 

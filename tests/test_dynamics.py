@@ -226,3 +226,113 @@ def test_variational_equals_forward_mode_through_the_solve(eph, y0_eml2):
     print(f"variational vs jacfwd through the solve: max column-relative difference {rel:.2e}")
     assert rel < 1e-9
     np.testing.assert_allclose(np.asarray(states), np.asarray(jax.jit(f)(flat)), rtol=1e-12, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def linear_case(eph, y0_eml2):
+    # A 2-day arc of the full model (small fields) as a LinearTrajectory, and the same
+    # parameters for a plain propagation.
+    from jax.flatten_util import ravel_pytree
+
+    dyn = Dynamics.lumio(eph, t0=T0, t1=T0 + 2 * DAY, degree_earth=4, degree_moon=4)
+    p = dyn.default_params()
+    wrt = ["gm", "srp_scale", "stochastic"]
+    traj, names = lj.propagation.linearised(dyn, y0_eml2, T0, T0 + 2 * DAY, p, wrt=wrt)
+    flat, unravel = ravel_pytree((y0_eml2, {k: p[k] for k in wrt}))
+    return dyn, p, traj, names, flat, unravel
+
+
+def _epoch_of(traj):
+    # An epoch that depends on the trajectory (like a light-time or root-finding epoch): the
+    # mid-arc epoch shifted by 1 s per 1000 km of geocentric distance there.
+    tm = T0 + 0.9 * DAY
+    return tm + 1e-3 * jnp.linalg.norm(traj.position(tm))
+
+
+def test_linearised_equals_state_jacobian(linear_case, y0_eml2):
+    dyn, p, traj, names, flat, _ = linear_case
+    ts = jnp.array([T0, T0 + 0.37 * DAY, T0 + 2 * DAY])
+    states, jac, names_sj = state_jacobian(dyn, y0_eml2, T0, T0 + 2 * DAY, ts, p,
+                                           wrt=["gm", "srp_scale", "stochastic"])
+    assert names == names_sj and traj.dp.shape == (len(names),)
+    # At the solver's own epochs (t0, t1) the dense output is the solution; inside, the
+    # interpolant of the same steps.
+    np.testing.assert_allclose(np.asarray(traj.states(ts)), np.asarray(states), rtol=0,
+                               atol=1e-7)
+    lin = np.asarray(jax.vmap(traj.jacobian)(ts))
+    scale = np.abs(np.asarray(jac)).max(axis=(0, 1)) + 1e-300
+    err = np.max(np.abs(lin - np.asarray(jac)) / scale)
+    print(f"linearised vs state_jacobian: state {np.abs(np.asarray(traj.states(ts) - states)).max():.1e}"
+          f" km, Jacobian column-relative {err:.1e}")
+    assert err < 1e-8
+
+
+def test_jacobian_through_a_linear_trajectory_equals_the_solve(linear_case):
+    # jax.jacfwd of a function of the state at a state-dependent epoch, (a) over dp of the
+    # LinearTrajectory (its hand-written JVP), (b) through the propagation itself.
+    import equinox as eqx
+
+    dyn, p, traj, names, flat, unravel = linear_case
+
+    def g(tr):
+        t = _epoch_of(tr)
+        x = tr.state(t)
+        return jnp.concatenate([x, jnp.atleast_1d(jnp.dot(x[:3], x[3:]))])
+
+    lin = np.asarray(jax.jit(jax.jacfwd(lambda dp: g(eqx.tree_at(lambda s: s.dp, traj, dp))))(
+        traj.dp))
+
+    def through(x):
+        y, sub = unravel(x)
+        return g(propagate(dyn, y, T0, T0 + 2 * DAY, {**p, **sub}))
+
+    ref = np.asarray(jax.jit(jax.jacfwd(through))(flat))
+    scale = np.abs(ref).max(axis=0) + 1e-300
+    err = np.max(np.abs(lin - ref) / scale)
+    print(f"jacfwd over dp vs through propagate: max column-relative difference {err:.1e}")
+    assert err < 1e-8
+    # The primal is the propagated one, to the integration error: the packed (y, Φ) solve and
+    # the state-only solve interpolate between their own steps (measured 1.5 mm; rtol 1e-12).
+    np.testing.assert_allclose(np.asarray(g(traj)), np.asarray(jax.jit(through)(flat)),
+                               rtol=1e-9, atol=1e-5)
+
+
+def test_linear_trajectory_derivatives_in_t_and_solution(linear_case, y0_eml2):
+    # d state/dt is the interpolant's rate (central differences), also away from dp = 0, and
+    # differentiating the LinearTrajectory with respect to the y0 it was built from gives the
+    # state transition matrix (the JVP's solution-tangent branch).
+    import equinox as eqx
+
+    dyn, p, traj, names, flat, _ = linear_case
+    dp = jnp.zeros(traj.dp.size).at[0].set(0.5).at[4].set(1e-5)
+    tr = eqx.tree_at(lambda s: s.dp, traj, dp)
+    t = T0 + 0.61 * DAY
+    rate = np.asarray(jax.jacfwd(tr.state)(t))
+    h = 5.0
+    fd = (np.asarray(tr.state(t + h)) - np.asarray(tr.state(t - h))) / (2 * h)
+    np.testing.assert_allclose(rate, fd, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(rate[:3], np.asarray(tr.state(t))[3:], rtol=1e-9)
+
+    # (Point masses: this differentiates the variational equations, i.e. needs second
+    # derivatives of the force model.)
+    pm = Dynamics(dyn.ephemeris, third_bodies=("moon", "sun"), relativity=False)
+    p_pm = pm.default_params()
+
+    def built(y):
+        return lj.propagation.linearised(pm, y, T0, T0 + 2 * DAY, p_pm, wrt=["gm"])[0].state(t)
+
+    stm = np.asarray(jax.jit(jax.jacfwd(built))(y0_eml2))
+    ref, _ = lj.propagation.linearised(pm, y0_eml2, T0, T0 + 2 * DAY, p_pm, wrt=["gm"])
+    np.testing.assert_allclose(stm, np.asarray(ref.jacobian(t))[:, :6], rtol=1e-7,
+                               atol=1e-9 * np.abs(stm).max())
+
+
+def test_linear_trajectory_errors(linear_case):
+    dyn, p, traj, *_ = linear_case
+    with pytest.raises(ValueError, match="LinearTrajectory.state takes one epoch"):
+        traj.state(jnp.array([T0, T0 + 1.0]))
+    with pytest.raises(Exception, match="epoch outside the propagated arc"):
+        jax.block_until_ready(traj.state(T0 + 3 * DAY))
+    with pytest.raises(ValueError, match="cannot differentiate with respect to"):
+        lj.propagation.linearised(dyn, traj.states(jnp.array([T0]))[0], T0, T0 + DAY, p,
+                                  wrt=["nope"])
