@@ -230,13 +230,17 @@ def test_variational_equals_forward_mode_through_the_solve(eph, y0_eml2):
 
 @pytest.fixture(scope="module")
 def linear_case(eph, y0_eml2):
-    # A 2-day arc of the full model (small fields) as a LinearTrajectory, and the same
-    # parameters for a plain propagation.
+    # A 2-day arc as a LinearTrajectory, and the same parameters for a plain propagation:
+    # Earth, Moon and Sun point masses with 8-h stochastic batches (jump times, 6 + 3 + 18
+    # columns); the full model's variational equations are checked in the test above.
     from jax.flatten_util import ravel_pytree
 
-    dyn = Dynamics.lumio(eph, t0=T0, t1=T0 + 2 * DAY, degree_earth=4, degree_moon=4)
+    from lumiojax.forces.stochastic import batch_edges
+
+    dyn = Dynamics(eph, third_bodies=("moon", "sun"), relativity=False,
+                   stochastic_edges=batch_edges(T0, T0 + 2 * DAY))
     p = dyn.default_params()
-    wrt = ["gm", "srp_scale", "stochastic"]
+    wrt = ["gm", "stochastic"]
     traj, names = lj.propagation.linearised(dyn, y0_eml2, T0, T0 + 2 * DAY, p, wrt=wrt)
     flat, unravel = ravel_pytree((y0_eml2, {k: p[k] for k in wrt}))
     return dyn, p, traj, names, flat, unravel
@@ -253,7 +257,7 @@ def test_linearised_equals_state_jacobian(linear_case, y0_eml2):
     dyn, p, traj, names, flat, _ = linear_case
     ts = jnp.array([T0, T0 + 0.37 * DAY, T0 + 2 * DAY])
     states, jac, names_sj = state_jacobian(dyn, y0_eml2, T0, T0 + 2 * DAY, ts, p,
-                                           wrt=["gm", "srp_scale", "stochastic"])
+                                           wrt=["gm", "stochastic"])
     assert names == names_sj and traj.dp.shape == (len(names),)
     # At the solver's own epochs (t0, t1) the dense output is the solution; inside, the
     # interpolant of the same steps.
@@ -262,8 +266,9 @@ def test_linearised_equals_state_jacobian(linear_case, y0_eml2):
     lin = np.asarray(jax.vmap(traj.jacobian)(ts))
     scale = np.abs(np.asarray(jac)).max(axis=(0, 1)) + 1e-300
     err = np.max(np.abs(lin - np.asarray(jac)) / scale)
-    print(f"linearised vs state_jacobian: state {np.abs(np.asarray(traj.states(ts) - states)).max():.1e}"
-          f" km, Jacobian column-relative {err:.1e}")
+    d_state = np.abs(np.asarray(traj.states(ts) - states)).max()
+    print(f"linearised vs state_jacobian: state {d_state:.1e} km, Jacobian column-relative "
+          f"{err:.1e}")
     assert err < 1e-8
 
 
