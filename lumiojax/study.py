@@ -1035,12 +1035,14 @@ SHAPE_SWEEP_KM = (0.01, 0.1, 1.0)  #: the paper's Table 5 Moon-shape sigmas [km]
 
 def choose_quick_cycles(plans: dict[int, ArcPlan], n: int = 3) -> list[int]:
     """The quick setting's cycles: the richest and the poorest in visible occultations (among
-    cycles with at least one), plus the median one, `n` in all."""
+    cycles with at least one), plus the median one, `n` in all. A tie goes to the first cycle,
+    as in the comparison report and the figures."""
     counts = {k: int(p.events["t"].size) for k, p in plans.items()}
     with_occ = sorted((c, k) for k, c in counts.items() if c > 0)
     if not with_occ:
         return sorted(plans)[:n]
-    chosen = [with_occ[-1][1], with_occ[0][1]]
+    richest = min(k for c, k in with_occ if c == with_occ[-1][0])
+    chosen = [richest, with_occ[0][1]]
     if n > 2 and len(with_occ) > 2:
         chosen.append(with_occ[len(with_occ) // 2][1])
     return sorted(set(chosen))[:n]

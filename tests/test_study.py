@@ -123,6 +123,9 @@ def test_quick_cycles_pick_richest_and_poorest():
     plans = {1: P(0), 2: P(50), 3: P(10), 4: P(200), 5: P(30)}
     # richest 4 (200), poorest with any 3 (10), median of (10, 30, 50, 200) is 2 (50)
     assert choose_quick_cycles(plans) == [2, 3, 4]
+    # Ties go to the first cycle (as report.write_comparison and the figures take them).
+    plans = {1: P(5), 2: P(200), 3: P(5), 4: P(200), 5: P(30)}
+    assert choose_quick_cycles(plans) == [1, 2, 5]
 
 
 @pytest.mark.slow
