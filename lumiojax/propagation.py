@@ -400,6 +400,29 @@ def _solve_defaults() -> dict:
     return {k: p.default for k, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY}
 
 
+def _free_and_fixed(y0, params: Params, wrt):
+    # The differentiated (y0, {k: params[k] for k in wrt}) and the rest of the parameters.
+    if wrt is None:
+        wrt = [k for k in params if not k.endswith(("_C", "_S"))]
+    missing = [k for k in wrt if k not in params]
+    if missing:
+        raise ValueError(
+            f"cannot differentiate with respect to {missing}: params has {list(params)}"
+        )
+    # A tuple keeps the initial state's six columns first (a dict would sort "y0" last).
+    free = (jnp.asarray(y0, dtype=float), {k: params[k] for k in wrt})
+    return free, {k: v for k, v in params.items() if k not in wrt}
+
+
+def _variational_problem(dynamics, free, fixed, merge=None):
+    # The variational vector field, its initial (y0, Φ0 = [I 0]) and the flat free parameters.
+    from jax.flatten_util import ravel_pytree
+
+    y0, sub = free
+    xp, unravel = ravel_pytree(sub)
+    return _Variational(dynamics, fixed, unravel, merge), (y0, jnp.eye(6, 6 + xp.size)), xp
+
+
 def state_transition(
     dynamics: Dynamics,
     y0: Float[Array, "6"],
@@ -427,12 +450,9 @@ def state_transition(
 
     ``(y1 (6,), stm (6, 6))`` [km, km/s].
     """
-    from jax.flatten_util import ravel_pytree
-
     params = dynamics.default_params() if params is None else params
-    xp, unravel = ravel_pytree({})
-    z0 = (jnp.asarray(y0, dtype=float), jnp.eye(6))
-    sol = _solve(_Variational(dynamics, params, unravel), z0, t0, t1, xp, dfx.SaveAt(t1=True),
+    field, z0, xp = _variational_problem(dynamics, (jnp.asarray(y0, dtype=float), {}), params)
+    sol = _solve(field, z0, t0, t1, xp, dfx.SaveAt(t1=True),
                  rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps, solver=None, throw=throw)
     y1, stm = sol.ys[0][-1], sol.ys[1][-1]
     if not throw:
@@ -505,16 +525,7 @@ def state_jacobian(
 
     `(states (n, 6), jacobian (n, 6, p), names (p,))`.
     """
-    if wrt is None:
-        wrt = [k for k in params if not k.endswith(("_C", "_S"))]
-    missing = [k for k in wrt if k not in params]
-    if missing:
-        raise ValueError(
-            f"cannot differentiate with respect to {missing}: params has {list(params)}"
-        )
-    # A tuple keeps the initial state's six columns first (a dict would sort "y0" last).
-    free = (jnp.asarray(y0, dtype=float), {k: params[k] for k in wrt})
-    fixed = {k: v for k, v in params.items() if k not in wrt}
+    free, fixed = _free_and_fixed(y0, params, wrt)
     ts = jnp.asarray(ts, dtype=float)
     if not isinstance(ts, jax.core.Tracer) and isinstance(t1, (int, float, np.floating)):
         if np.any(np.asarray(ts) > t1):
@@ -527,15 +538,9 @@ def state_jacobian(
 @eqx.filter_jit
 def _state_jacobian(dynamics, free, fixed, t0, ts, propagate_kwargs):
     # Module level, so repeated calls with the same shapes reuse one compilation.
-    from jax.flatten_util import ravel_pytree
-
-    y0, sub = free
-    xp, unravel = ravel_pytree(sub)
-    phi0 = jnp.eye(6, 6 + xp.size)
+    field, z0, xp = _variational_problem(dynamics, free, fixed)
     opts = {**_solve_defaults(), **propagate_kwargs}
-    sol = _solve(_Variational(dynamics, fixed, unravel), (y0, phi0), t0, ts[-1], xp,
-                 dfx.SaveAt(ts=ts), **opts)
-    return sol.ys
+    return _solve(field, z0, t0, ts[-1], xp, dfx.SaveAt(ts=ts), **opts).ys
 
 
 def linearised(
@@ -565,15 +570,7 @@ def linearised(
     `(trajectory, names (6 + p,))`.
     """
     params = dynamics.default_params() if params is None else params
-    if wrt is None:
-        wrt = [k for k in params if not k.endswith(("_C", "_S"))]
-    missing = [k for k in wrt if k not in params]
-    if missing:
-        raise ValueError(
-            f"cannot differentiate with respect to {missing}: params has {list(params)}"
-        )
-    free = (jnp.asarray(y0, dtype=float), {k: params[k] for k in wrt})
-    fixed = {k: v for k, v in params.items() if k not in wrt}
+    free, fixed = _free_and_fixed(y0, params, wrt)
     traj = _linearised(dynamics, free, fixed, jnp.asarray(t0, dtype=float),
                        jnp.asarray(t1, dtype=float), None, propagate_kwargs)
     return traj, flatten_names({"y0": free[0]}) + flatten_names(free[1])
@@ -582,12 +579,7 @@ def linearised(
 @eqx.filter_jit
 def _linearised(dynamics, free, fixed, t0, t1, merge, propagate_kwargs):
     # `merge` (static): how the free parameters enter the fixed ones (default: top-level keys).
-    from jax.flatten_util import ravel_pytree
-
-    y0, sub = free
-    xp, unravel = ravel_pytree(sub)
-    phi0 = jnp.eye(6, 6 + xp.size)
+    field, z0, xp = _variational_problem(dynamics, free, fixed, merge)
     opts = {**_solve_defaults(), **propagate_kwargs}
-    sol = _solve(_Variational(dynamics, fixed, unravel, merge), (y0, phi0), t0, t1, xp,
-                 dfx.SaveAt(dense=True, t1=True), **opts)
+    sol = _solve(field, z0, t0, t1, xp, dfx.SaveAt(dense=True, t1=True), **opts)
     return LinearTrajectory(t0, t1, sol, jnp.zeros(6 + xp.size))
