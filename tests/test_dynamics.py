@@ -93,6 +93,25 @@ def test_relativity_and_force_terms_magnitudes(eph, y0_eml2):
     assert mag["stochastic"] == 0.0
 
 
+def test_full_model_second_derivatives(eph, y0_eml2):
+    # d2f/dy2 of the whole vector field (fields, 1PN, SRP with shadows and attitude, stochastic)
+    # is finite and equals central differences of its Jacobian: Jacobians of Jacobian-based
+    # results (a covariance against the initial state) are then finite too.
+    dyn = Dynamics.lumio(eph, t0=T0, t1=T1, degree_earth=4, degree_moon=4)
+    p = dyn.default_params()
+    p["stochastic"] = p["stochastic"] + 1e-12
+    t = T0 + 0.3 * DAY
+    jac = jax.jit(jax.jacfwd(lambda y: dyn(t, y, p)))
+    H = np.asarray(jax.jit(jax.jacfwd(jax.jacfwd(lambda y: dyn(t, y, p))))(y0_eml2))
+    assert np.all(np.isfinite(H))
+    for k, h in ((0, 1.0), (1, 1.0), (2, 1.0), (3, 1e-4)):
+        e = np.zeros(6)
+        e[k] = h
+        fd = (np.asarray(jac(y0_eml2 + e)) - np.asarray(jac(y0_eml2 - e))) / (2 * h)
+        err = np.max(np.abs(H[..., k] - fd)) / np.max(np.abs(H[..., k]))
+        assert err < 1e-5, (k, err)
+
+
 def test_jacobian_vs_central_differences(eph, y0_eml2):
     # A shorter arc keeps the test fast; columns: state, SRP scale, stochastic batches, GMs.
     t1 = T0 + 2 * DAY

@@ -326,6 +326,37 @@ def test_shadow_gradient_finite_at_contacts():
     np.testing.assert_array_equal(g0, 0.0)
 
 
+def test_shadow_and_srp_second_derivatives(srp_att_jit):
+    # Second derivatives (for gradients of Jacobian-based quantities, e.g. a covariance with
+    # respect to the initial state) are finite in full Sun, in the umbra and in penumbra, and
+    # in penumbra equal central differences of the first derivative.
+    f = lambda r: srp.shadow_factor(r, R_SUN_POS, np.zeros(3), R_EARTH_KM)
+    gf, hf = jax.jit(jax.jacfwd(f)), jax.jit(jax.jacfwd(jax.jacfwd(f)))
+    for y in (0.0, 3000.0, 20000.0):  # umbra (on the axis and off it), full Sun
+        assert np.all(np.isfinite(np.asarray(hf(jnp.asarray(_path(y))))))
+    np.testing.assert_array_equal(hf(jnp.asarray(_path(20000.0))), 0.0)
+    for r in (_path(5200.0) + np.array([0.0, 0.0, 900.0]), _path(7700.0)):
+        H = np.asarray(hf(jnp.asarray(r)))
+        h = 0.1  # km
+        fd = np.stack([(gf(r + h * e) - gf(r - h * e)) / (2 * h) for e in np.eye(3)], axis=1)
+        err = np.max(np.abs(H - fd)) / np.max(np.abs(H))
+        print(f"shadow Hessian vs central difference of its gradient: rel err {err:.2e}")
+        assert err < 1e-6
+    # The whole SRP acceleration with the attitude law, sunlit: d2a/dr2 finite and equal to
+    # central differences of the Jacobian.
+    _, jac = srp_att_jit
+    hess = jax.jit(jax.jacfwd(jax.jacfwd(_srp_through_attitude)))
+    for r, r_moon, r_sun in GEOMS[:2]:
+        H = np.asarray(hess(r, r_moon, r_sun))
+        assert np.all(np.isfinite(H))
+        h = 1.0  # km
+        fd = np.stack([(jac(r + h * e, r_moon, r_sun) - jac(r - h * e, r_moon, r_sun)) / (2 * h)
+                       for e in np.eye(3)], axis=2)
+        err = np.max(np.abs(H - fd)) / np.max(np.abs(H))
+        print(f"SRP Hessian vs central difference of its Jacobian: rel err {err:.2e}")
+        assert err < 1e-5
+
+
 # ------------------------------------------------------------------------------------------------
 # Attitude
 

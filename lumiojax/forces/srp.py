@@ -281,12 +281,23 @@ def _disc_overlap(a, b, c):
 def _overlap_parts(a, b, c):
     cs = jnp.maximum(c, 1e-300)  # concentric discs: x → ±∞, still clipped to the right case
     x = (cs * cs + a * a - b * b) / (2.0 * cs)
-    alpha = jnp.arccos(jnp.clip(x / a, -1.0, 1.0))
-    beta = jnp.arccos(jnp.clip((cs - x) / b, -1.0, 1.0))
-    y = jnp.sqrt(jnp.maximum(a * a - x * x, 0.0))
-    y = jnp.where((alpha > 0.0) & (beta > 0.0), y, 0.0)
+    alpha = _clipped_arccos(x / a)
+    beta = _clipped_arccos((cs - x) / b)
+    lens = (alpha > 0.0) & (beta > 0.0)
+    # Double where: outside the lens the sqrt's argument is replaced before the sqrt, so its
+    # derivative (infinite at 0) never meets the zero of the where and gives NaN. This keeps
+    # the JVP below differentiable again (second derivatives of the SRP acceleration).
+    y2 = a * a - x * x
+    y = jnp.where(lens & (y2 > 0.0), jnp.sqrt(jnp.where(lens & (y2 > 0.0), y2, 1.0)), 0.0)
     area = a * a * alpha + b * b * beta - cs * y
     return area, alpha, beta, y
+
+
+def _clipped_arccos(u):
+    # arccos(clip(u, -1, 1)) whose derivative is 0 (not inf * 0 = NaN) where |u| >= 1.
+    inside = jnp.abs(u) < 1.0
+    return jnp.where(inside, jnp.arccos(jnp.where(inside, u, 0.0)),
+                     jnp.where(u >= 1.0, 0.0, jnp.pi))
 
 
 @_disc_overlap.defjvp
