@@ -1,6 +1,8 @@
-"""Benchmark: a 15-day EML2 arc and its Jacobian, lumiojax (diffrax Dopri8 + jacfwd) vs scipy and heyoka.
+"""Benchmark: a 15-day EML2 arc and its Jacobian, lumiojax (diffrax Dopri8 + jacfwd) vs scipy
+and heyoka.
 
-Run:  python benchmarks/bench_propagation.py [--quick] [--repeats 7] [--degree 20] [--heyoka-noncompact]
+Run:  python benchmarks/bench_propagation.py [--quick] [--repeats 7] [--degree 20]
+      [--heyoka-noncompact]
 
 `--quick` runs Part 1 only (about a minute) and scales scipy's STM time from one integration.
 heyoka is timed in compact mode (compiles in seconds); `--heyoka-noncompact` adds its
@@ -29,7 +31,8 @@ their indirect terms, DE421 GMs): final state and the 6×6 state transition matr
 **Part 2, the full force model** (`Dynamics.lumio`: Earth and Moon fields to degree/order 20,
 Sun and planets, 1PN, SRP with shadows, 45 stochastic 8-h batches): states at four epochs and the
 full Jacobian (y0 6 + srp_scale 1 + stochastic 135 + the 10 GMs = 152 columns) with
-`lumiojax.propagation.state_jacobian` (variational equations), compiled once and then timed. No other tool here has
+`lumiojax.propagation.state_jacobian` (variational equations), compiled once and then timed. No
+other tool here has
 this model, so it is set against the point-mass model of Part 1 with the GM columns: lumiojax
 (6 + 3 columns), heyoka variational equations (6 + 3 columns) and scipy central differences, whose
 cost is 1 + 2·P integrations for P columns, measured per integration and scaled to P = 152.
@@ -59,7 +62,7 @@ import lumiojax  # noqa: F401  (turns on float64 before any array is made)
 from lumiojax import constants
 from lumiojax.dynamics import Dynamics
 from lumiojax.ephemeris import Ephemeris, default_kernel_path
-from lumiojax.propagation import propagate, propagate_states, state_jacobian, state_transition
+from lumiojax.propagation import propagate, state_jacobian, state_transition
 from lumiojax.time import tdb
 
 DAY = 86400.0
@@ -220,7 +223,8 @@ def lumiojax_jacobian(dyn: Dynamics, y0, t0, t1, ts, params, wrt, **kwargs):
 def compiled(fn, *args):
     """(compiled executable, compile time [s])."""
     t = time.perf_counter()
-    c = jax.jit(fn).lower(*args).compile() if not hasattr(fn, "lower") else fn.lower(*args).compile()
+    c = (jax.jit(fn).lower(*args).compile() if not hasattr(fn, "lower")
+         else fn.lower(*args).compile())
     return c, time.perf_counter() - t
 
 
@@ -237,12 +241,14 @@ def main():
                     help="Part 2: max_steps of the solves (the dense propagation row keeps a "
                     "buffer of that many steps); default: propagate's own")
     ap.add_argument("--heyoka-noncompact", action="store_true",
-                    help="also time heyoka with compact_mode=False (faster run, compile takes minutes)")
+                    help="also time heyoka with compact_mode=False (faster run, compile takes "
+                    "minutes)")
     ap.add_argument("--repeats", type=int, default=None, help="timed repeats (best is reported)")
     args = ap.parse_args()
     rep = args.repeats or 10
 
-    print(f"jax {jax.__version__}, devices: {jax.devices()}, {platform.processor() or platform.machine()},"
+    print(f"jax {jax.__version__}, devices: {jax.devices()}, "
+          f"{platform.processor() or platform.machine()},"
           f" {os.cpu_count()} CPUs; {load()}")
     try:
         import heyoka as hy
@@ -333,7 +339,8 @@ def main():
     print(f"    lumiojax / heyoka  (state + STM): {t_stm / t_hy:.2f}  {hy_note}")
 
     if args.quick:
-        print(f"\nPart 2 (full model) skipped with --quick: its Jacobian compiles for minutes.\n{load()}")
+        print("\nPart 2 (full model) skipped with --quick: its Jacobian compiles for minutes."
+              f"\n{load()}")
         kernel.close()
         return
 
@@ -369,7 +376,8 @@ def main():
     row(f"lumiojax compile: full-model states + Jacobian ({ncols} col.)", jac_compile)
     row("lumiojax full model, propagation only", t_fprop, f"({steps_full} steps)")
     row(f"lumiojax full model, states + Jacobian ({ncols} col.)", t_full)
-    row("lumiojax point masses, state + Jacobian (9 col.)", t_pm9, f"(compile {jac_pm_compile:.1f} s)")
+    row("lumiojax point masses, state + Jacobian (9 col.)", t_pm9,
+        f"(compile {jac_pm_compile:.1f} s)")
     row("scipy point masses, central diff. 9 col. (19 int.)", t_sp9, "(per-integration time x 19)")
     row(f"scipy point masses, central diff. scaled to {ncols} col.", t_sp_scaled,
         f"(x {1 + 2 * ncols} integrations)")
@@ -378,7 +386,8 @@ def main():
         h9 = Heyoka(hy, y0, moon0, sun0, with_gm=True, compact_mode=cm_best)
         h9.run(t1 - t0)
         t_hy9 = best_of(lambda: h9.run(t1 - t0), rep)
-        row("heyoka point masses, state + Jacobian (9 col.)", t_hy9, f"(compile {h9.compile_s:.1f} s)")
+        row("heyoka point masses, state + Jacobian (9 col.)", t_hy9,
+            f"(compile {h9.compile_s:.1f} s)")
     print("  ratios (time / time, after compile):")
     print(f"    lumiojax full model {ncols} col. / scipy point masses scaled to {ncols} col.: "
           f"{t_full / t_sp_scaled:.3f}")

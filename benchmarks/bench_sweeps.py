@@ -182,7 +182,8 @@ def main(argv=None):
               f"{v['equilibrated']:.3e}")
     print(f"all finite: {ok}; example (1st configuration: {sig_t[0]:.3g} s, {sig_s[0] * 1e3:.3g} "
           f"m) sigma R/T/N = {np.round(w1[0] * 1e3, 3)} m")
-    print(f"load average (1, 5, 15 min) at start {load[0]}, at end {tuple(round(x, 2) for x in load[1])}"
+    print(f"load average (1, 5, 15 min) at start {load[0]}, at end "
+          f"{tuple(round(x, 2) for x in load[1])}"
           f" on {os.cpu_count()} CPUs")
 
     if a.out:

@@ -47,6 +47,7 @@ Everything that runs in the model (`SmoothArc.__call__`) is pure JAX; the rest i
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import time
@@ -67,7 +68,8 @@ from lumiojax.visibility import VisibilityRules, event_visibility
 __all__ = ["QUICK_CONFIG", "NOMINAL_EXCLUSION_DEG", "Setup", "load_setup", "synthetic_arc_state",
            "plan", "richest", "drop_unused_columns", "without_consider", "extend_passes",
            "longest_nominal_passes", "event_angles", "exclusion_weight", "smooth_window",
-           "PassWindows", "SmoothArc", "check_lengths", "hard_row_weight", "central_difference", "monotone_violation", "write_csv",
+           "PassWindows", "SmoothArc", "check_lengths", "hard_row_weight", "central_difference",
+           "monotone_violation", "write_csv",
            "write_json", "default_out", "Timer"]
 
 _DEG = math.pi / 180.0
@@ -160,12 +162,10 @@ def richest(setup: Setup, among, progress: bool = True, **plan_kw) -> tuple[int,
     return best[0], best[1], counts
 
 
-def arc_parser(name: str, description: str, among) -> "argparse.ArgumentParser":
+def arc_parser(name: str, description: str, among) -> argparse.ArgumentParser:
     """The command-line options every experiment shares: ``--out`` (default
     ``results/experiments/<name>``), ``--cycle``, ``--among`` (candidate cycles for the richest)
     and ``--quick`` (the synthetic 3-day arc, degree 2/4 fields). Scripts add their own."""
-    import argparse
-
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--out", type=Path, default=default_out(name))
     ap.add_argument("--cycle", type=int, default=None,

@@ -28,10 +28,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import _common as C
 from lumiojax.stations import DEFAULT_PASSES
 from lumiojax.study import OCCULTATION, ArcSensitivity, StudyConfig, arc_jacobians
 from lumiojax.visibility import VisibilityRules
+
+import _common as C
 
 #: Default cycles to choose the richest in occultations from (spread over the 18 months).
 AMONG = (1, 6, 12, 18)

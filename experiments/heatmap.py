@@ -24,8 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from tqdm import tqdm
 
-import _common as C
 from lumiojax.study import OCCULTATION, ArcSensitivity, StudyConfig, arc_jacobians, sweep_arc
+
+import _common as C
 
 AMONG = (1, 6, 12, 18)
 #: The paper's sweep points (Tables 4 and 5): (timing noise [s], shape sigma [km]).

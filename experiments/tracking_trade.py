@@ -29,9 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-import _common as C
 from lumiojax.stations import COUNT_TIME, DEFAULT_PASSES
 from lumiojax.study import ArcSensitivity, StudyConfig, arc_jacobians
+
+import _common as C
 
 AMONG = (1, 6, 12, 18)
 

@@ -21,8 +21,10 @@ import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import constants as constants  # noqa: E402
-from . import time as time  # noqa: E402
+from . import (
+    constants as constants,  # noqa: E402
+    time as time,  # noqa: E402
+)
 
 __version__ = "0.1.0"
 

@@ -22,8 +22,7 @@ def _summary(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from . import __version__, frames
-    from . import time as ljt
+    from . import __version__, frames, time as ljt
     from .ephemeris import Ephemeris
     from .lumio import BASELINE
 
@@ -74,7 +73,8 @@ def _summary(args) -> int:
     print(f"Earth-Moon dist.  {d.min():,.0f} .. {d.max():,.0f} km")
     print(f"Earth orientation IAU 2006/2000A; IERS predictions end {eo.predictions_end} "
           f"(extrapolated after); orthonormal to {orth:.1e}")
-    print(f"Moon frame        DE421 principal axes; IAU fallback differs by <= {ang.max():.1f} arcsec")
+    print("Moon frame        DE421 principal axes; IAU fallback differs by "
+          f"<= {ang.max():.1f} arcsec")
     print(f"CR3BP L2 halo     C = 3.09 (LUMIO convention): period {halo.period_days:.3f} d, "
           f"Ax/Ay/Az = {ax:,.0f}/{ay:,.0f}/{az:,.0f} km")
     outdir = Path(args.out)

@@ -28,7 +28,8 @@ JD_J2000 = 2_451_545.0
 
 # -- Gravitational parameters [km^3/s^2] ---------------------------------------------------------
 # DE421 values (Folkner, Williams & Boggs 2009, IPN PR 42-178; constants shipped in the `de421`
-# PyPI package, given there in AU^3/day^2 and converted with DE421's AU and DAY below). GM_EARTH and GM_MOON
+# PyPI package, given there in AU^3/day^2 and converted with DE421's AU and DAY below). GM_EARTH and
+# GM_MOON
 # come from GMB and EMRAT. The Moon's GM of GL0660B (4902.80030555 km^3/s^2) differs from DE421's
 # by 4e-5 km^3/s^2, far below the paper's consider sigma of 1.4e-4 km^3/s^2.
 _GM_AU3_DAY2 = {

@@ -1,4 +1,5 @@
-"""The spacecraft's equations of motion: the sum of configured force terms as a diffrax vector field.
+"""The spacecraft's equations of motion: the sum of configured force terms as a diffrax vector
+field.
 
 **Frame and centre.** The state ``y = (r, v)`` is the spacecraft's position [km] and velocity [km/s]
 relative to the **Earth's centre**, on **ICRF axes** (GCRS-aligned, non-rotating). LUMIO's ranging
@@ -135,9 +136,13 @@ class Dynamics(eqx.Module):
                 "both earth_field and earth_orientation, or neither"
             )
         if self.earth_field is not None and self.earth_field.frame != "itrs":
-            raise ValueError(f"earth_field must be in the 'itrs' frame, got {self.earth_field.frame!r}")
+            raise ValueError(
+                f"earth_field must be in the 'itrs' frame, got {self.earth_field.frame!r}"
+            )
         if self.moon_field is not None and self.moon_field.frame != "moon_pa":
-            raise ValueError(f"moon_field must be in the 'moon_pa' frame, got {self.moon_field.frame!r}")
+            raise ValueError(
+                f"moon_field must be in the 'moon_pa' frame, got {self.moon_field.frame!r}"
+            )
         if self.stochastic_edges is not None and not isinstance(
             self.stochastic_edges, jax.core.Tracer
         ):
@@ -220,7 +225,8 @@ class Dynamics(eqx.Module):
         )
 
     def default_params(self) -> Params:
-        """The nominal parameter pytree (DE421 GMs, scale 1, zero stochastic, the fields' own C/S)."""
+        """The nominal parameter pytree (DE421 GMs, scale 1, zero stochastic, the fields' own
+        C/S)."""
         p: Params = {
             "gm": {b: jnp.asarray(constants.GM[b]) for b in ("earth", *self.third_bodies)}
         }
@@ -250,7 +256,8 @@ class Dynamics(eqx.Module):
     def accelerations(
         self, t: Float[Array, ""], y: Float[Array, "6"], params: Params
     ) -> dict[str, Float[Array, "3"]]:
-        """Each force term's acceleration [km/s², ICRF] at `t`, state `y`, as a dict (diagnostics)."""
+        """Each force term's acceleration [km/s², ICRF] at `t`, state `y`, as a dict
+        (diagnostics)."""
         eph = self.ephemeris
         r, v = y[:3], y[3:]
         gm = params["gm"]
@@ -274,12 +281,15 @@ class Dynamics(eqx.Module):
             )
             out["earth_sh"] = R.T @ a_bf
         need_moon = self.moon_field is not None or self.spacecraft is not None
-        r_moon = pos["moon"] if "moon" in pos else (eph.position("moon", t, "earth") if need_moon else None)
+        r_moon = pos["moon"] if "moon" in pos else (
+            eph.position("moon", t, "earth") if need_moon else None
+        )
         if self.moon_field is not None:
             f = self.moon_field
             R = moon_pa_rotation(eph, t)
             a_bf = spherical_harmonics_acceleration(
-                R @ (r - r_moon), gm["moon"], f.radius, params["moon_C"], params["moon_S"], f.degree,
+                R @ (r - r_moon), gm["moon"], f.radius, params["moon_C"], params["moon_S"],
+                f.degree,
                 include_central=False,
             )
             out["moon_sh"] = R.T @ a_bf

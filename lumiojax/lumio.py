@@ -1,4 +1,5 @@
-"""The LUMIO baseline scenario of AAS 25-744: every number of the paper's set-up, with units and sources.
+"""The LUMIO baseline scenario of AAS 25-744: every number of the paper's set-up, with units and
+sources.
 
 Values are stated in the units the paper uses and converted to internal units (km, s, kg, rad; see
 `lumiojax.constants`) by the properties below, so a reader can check each against the paper.

@@ -1,4 +1,5 @@
-"""Study results → files a person can open: CSV and Markdown tables, JSON, PNG figures. No science."""
+"""Study results → files a person can open: CSV and Markdown tables, JSON, PNG figures. No
+science."""
 
 from __future__ import annotations
 

@@ -40,14 +40,13 @@ from jaxtyping import Array, Float
 
 from . import constants
 from .dynamics import Dynamics
-from .forces.stochastic import batch_edges
-from .frames import rtn_matrix
 from .estimation.batch import _assemble, _inv_spd_cholesky, batch_covariance, limb_timing_sigma
 from .estimation.mapping import arc_average, columns_for, covariance_analysis
 from .estimation.parameters import ParameterSet, catalogue_star_sigma, lumio_table3
+from .forces.stochastic import batch_edges
+from .frames import rtn_matrix
 from .measurements import doppler_2way, range_2way
-from .measurements.range import default_params as radiometric_params
-from .measurements.range import noise_sigmas
+from .measurements.range import default_params as radiometric_params, noise_sigmas
 from .occultation import Star, find_events, occultation_time
 from .parallel import sharded_map
 from .propagation import _linearised, flatten_names, propagate
@@ -55,8 +54,8 @@ from .stars import T_HIPPARCOS, star_direction
 from .stations import DEFAULT_PASSES, DOPPLER, ESTRACK, RANGE, build_schedule
 from .visibility import REASONS, VisibilityRules, event_visibility, summarise
 
-__all__ = ["StudyConfig", "ArcPlan", "ArcJacobians", "ArcPadding", "plan_arc", "arc_jacobians", "analyse_arc",
-           "sweep_arc", "ArcSensitivity", "with_parameters"]
+__all__ = ["StudyConfig", "ArcPlan", "ArcJacobians", "ArcPadding", "plan_arc", "arc_jacobians",
+           "analyse_arc", "sweep_arc", "ArcSensitivity", "with_parameters"]
 
 OCCULTATION = 2  #: row kind of an occultation time (after stations.RANGE = 0, DOPPLER = 1)
 
@@ -731,7 +730,9 @@ class ArcSensitivity(eqx.Module):
         # Only consider parameters the dynamics sees (the GMs) have state partials; the others
         # (stars, stations, media, EOP) reach the state through the sensitivity alone, so their
         # zero columns are dropped from the mapping (exact, and most of its cost).
-        self.mapped_consider = tuple(int(k) for k in np.flatnonzero(np.any(phi_c != 0, axis=(0, 1))))
+        self.mapped_consider = tuple(
+            int(k) for k in np.flatnonzero(np.any(phi_c != 0, axis=(0, 1)))
+        )
         self.phi_s = jnp.asarray(M @ phi_s[g, :3])
         self.phi_c = jnp.asarray(M @ phi_c[g, :3][:, :, list(self.mapped_consider)])
         self.ts = jnp.asarray(np.asarray(j.grid_ts, dtype=float)[g])
@@ -1138,7 +1139,8 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
             "R_rad_m": avg[0, 0], "T_rad_m": avg[0, 1], "N_rad_m": avg[0, 2],
             "R_occ_m": avg[1, 0], "T_occ_m": avg[1, 1], "N_occ_m": avg[1, 2],
         })
-        curves[k] = ((np.asarray(res.ts) - p.t0) / 86400.0, np.asarray(res.sigma_rtn)[:, :, :3] * 1e3)
+        curves[k] = ((np.asarray(res.ts) - p.t0) / 86400.0,
+                     np.asarray(res.sigma_rtn)[:, :, :3] * 1e3)
         # Tables 4 and 5 for each modelling option (Moon shape: per-event limb / one radius;
         # star directions: Hipparcos / the paper's 3"), on the same Jacobians. Both sweeps in
         # one vmap: noise at the nominal shape sigma, then shape at the nominal noise.
@@ -1175,14 +1177,16 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
         for s in sorted({r["sigma"] for r in sweep}):
             sel = [r for r in sweep if r["sigma"] == s]
             sweep.append({"cycle": "all", "sigma": s,
-                          **{c: float(np.mean([r[c] for r in sel])) for c in ("R_m", "T_m", "N_m")}})
+                          **{c: float(np.mean([r[c] for r in sel]))
+                             for c in ("R_m", "T_m", "N_m")}})
     for key in sorted({(r["sweep"], r["shape_model"], r["star_sigma"], r["sigma"])
                        for r in variant_rows}, key=str):
         sel = [r for r in variant_rows if (r["sweep"], r["shape_model"], r["star_sigma"],
                                             r["sigma"]) == key]
         variant_rows.append({"sweep": key[0], "shape_model": key[1], "star_sigma": key[2],
                              "cycle": "all", "sigma": key[3],
-                             **{c: float(np.mean([r[c] for r in sel])) for c in ("R_m", "T_m", "N_m")}})
+                             **{c: float(np.mean([r[c] for r in sel]))
+                                for c in ("R_m", "T_m", "N_m")}})
 
     report.write_csv(out / "cycles.csv", rows + [avg_row], _CYCLE_COLUMNS)
     md_cols = ["cycle", "n_occultations", "R_rad_m", "R_occ_m", "R_ratio", "T_rad_m", "T_occ_m",
@@ -1236,7 +1240,8 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
                            for c in reference.cycles if c.number in plans],
         "cycles": rows, "average": avg_row, "sensitivity_noise": noise_rows,
         "sensitivity_shape": shape_rows, "sensitivity_variants": variant_rows, "paper": paper,
-        "paper_average_ratios": {c: paper["table_big_label"]["average"][f"{c}_ratio"] for c in "RTN"},
+        "paper_average_ratios": {c: paper["table_big_label"]["average"][f"{c}_ratio"]
+                                 for c in "RTN"},
         "figures": figs, "timings_s": timings,
         "provenance": {"ephemeris": eph.kernel_name, "catalogue": "Hipparcos 2 (ESA/CDS I/311)",
                        "earth_field": "EGM2008", "moon_field": "GL0660B",

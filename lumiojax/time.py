@@ -3,8 +3,8 @@
 Everything here runs at set-up, on the host, with astropy; nothing inside jitted code converts
 time scales. The internal epoch is a float64 count of TDB seconds since 2000-01-01 12:00:00 TDB
 (JD 2451545.0 TDB). UTC epochs after the end of astropy's leap-second table are converted assuming
-no further leap seconds (ERFA's "dubious year" warning is silenced for that reason). float64 resolves 2.5e-8 s at 30 years from J2000, far below the 1 µs
-round-trip requirement.
+no further leap seconds (ERFA's "dubious year" warning is silenced for that reason). float64
+resolves 2.5e-8 s at 30 years from J2000, far below the 1 µs round-trip requirement.
 """
 
 from __future__ import annotations

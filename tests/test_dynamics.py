@@ -83,7 +83,9 @@ def test_relativity_and_force_terms_magnitudes(eph, y0_eml2):
     mag = {k: float(jnp.linalg.norm(v)) for k, v in acc.items()}
     print({k: f"{v:.2e}" for k, v in mag.items()})
     # Independent orders of magnitude at EML2 (≈ 4.45e5 km from Earth, 6.1e4 km from the Moon):
-    assert mag["earth"] == pytest.approx(constants.GM_EARTH / np.linalg.norm(y0_eml2[:3]) ** 2, rel=1e-12)
+    assert mag["earth"] == pytest.approx(
+        constants.GM_EARTH / np.linalg.norm(y0_eml2[:3]) ** 2, rel=1e-12
+    )
     # Earth 1PN: ~ (GM/r^2) * (v^2 + 4GM/r)/c^2 ~ 2e-6 * 1.1e-11 ~ 2e-17 km/s^2.
     assert 1e-18 < mag["1pn_earth"] < 1e-15
     # Moon's J2 at 6.1e4 km: 3 J2 GM R^2 / r^4 ~ 3*2e-4*4900*3.0e6/1.4e19 ~ 6e-13 km/s^2.
@@ -142,9 +144,12 @@ def test_jacobian_vs_central_differences(eph, y0_eml2):
         lambda e: (y0_eml2, {**p, "stochastic": p["stochastic"].at[3, 1].add(e)})
     ), 1e-10  # a 1e-10 km/s² step moves the state ~0.4 km: well above the solver noise
     for b in ("moon", "earth", "sun"):
-        # relative steps 2e-4 (Moon), 2.5e-5 (Earth), 2.3e-4 (Sun: its tide is weak, so a larger step)
+        # relative steps 2e-4 (Moon), 2.5e-5 (Earth), 2.3e-4 (Sun: its tide is weak, so a
+        # larger step)
         h = {"moon": 1.0, "earth": 10.0, "sun": 3e7}[b]
-        cols[f"gm.{b}"] = (lambda b: lambda e: (y0_eml2, {**p, "gm": {**p["gm"], b: p["gm"][b] + e}}))(b), h
+        cols[f"gm.{b}"] = (
+            lambda b: lambda e: (y0_eml2, {**p, "gm": {**p["gm"], b: p["gm"][b] + e}})
+        )(b), h
     for name, (perturb, h) in cols.items():
         j = names.index(name)
         ad = np.asarray(jac[..., j])
@@ -156,7 +161,8 @@ def test_jacobian_vs_central_differences(eph, y0_eml2):
 
 def test_flatten_names_order():
     tree = {"b": jnp.zeros((2, 2)), "a": jnp.zeros(()), "c": {"x": jnp.zeros(3)}}
-    assert flatten_names(tree) == ["a", "b[0,0]", "b[0,1]", "b[1,0]", "b[1,1]", "c.x[0]", "c.x[1]", "c.x[2]"]
+    assert flatten_names(tree) == ["a", "b[0,0]", "b[0,1]", "b[1,0]", "b[1,1]", "c.x[0]",
+                                   "c.x[1]", "c.x[2]"]
 
 
 def test_errors(eph, y0_eml2):
@@ -193,7 +199,8 @@ def test_errors(eph, y0_eml2):
         state_jacobian(dyn, y0_eml2, T0, T0 + DAY, jnp.array([T0 + 2 * DAY]), dyn.default_params(),
                        wrt=["gm"])
     with pytest.raises(ValueError, match="cannot differentiate"):
-        state_jacobian(dyn, y0_eml2, T0, T0 + DAY, jnp.array([T0]), dyn.default_params(), wrt=["srp"])
+        state_jacobian(dyn, y0_eml2, T0, T0 + DAY, jnp.array([T0]), dyn.default_params(),
+                       wrt=["srp"])
 
 
 def test_padded_batches(eph, y0_eml2):
@@ -244,7 +251,8 @@ def test_variational_equals_forward_mode_through_the_solve(eph, y0_eml2):
     rel = float(jnp.max(jnp.abs(jac - ref) / (jnp.max(jnp.abs(ref), axis=(0, 1)) + 1e-300)))
     print(f"variational vs jacfwd through the solve: max column-relative difference {rel:.2e}")
     assert rel < 1e-9
-    np.testing.assert_allclose(np.asarray(states), np.asarray(jax.jit(f)(flat)), rtol=1e-12, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(states), np.asarray(jax.jit(f)(flat)), rtol=1e-12,
+                               atol=1e-6)
 
 
 @pytest.fixture(scope="module")

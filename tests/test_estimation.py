@@ -1,4 +1,5 @@
-"""Estimation layer against closed forms, independent dense/augmented computations and chi-square."""
+"""Estimation layer against closed forms, independent dense/augmented computations and
+chi-square."""
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +39,8 @@ def test_linear_closed_form(method):
     S = -P @ Hs.T @ W @ Hc
     Pc = P + S @ np.diag(ap[CI] ** 2) @ S.T
     rel = lambda a, b: np.abs(np.asarray(a) - b).max() / np.abs(b).max()
-    print(f"{method}: P rel {rel(c.covariance, P):.1e}, Pc rel {rel(c.consider_covariance, Pc):.1e}")
+    print(f"{method}: P rel {rel(c.covariance, P):.1e}, "
+          f"Pc rel {rel(c.consider_covariance, Pc):.1e}")
     assert rel(c.covariance, P) < 1e-10
     assert rel(c.sensitivity, S) < 1e-10
     assert rel(c.consider_covariance, Pc) < 1e-10
@@ -277,7 +279,9 @@ def test_covariance_analysis_end_to_end():
     S = -P @ Hs.T @ W @ Hc
     Pcc = np.diag(sel.sigma[ci] ** 2)
     pos = {n: j for j, n in enumerate(pnames)}
-    col = lambda nm: np.stack([phi[:, :, pos[n]] if n in pos else np.zeros((12, 6)) for n in nm], -1)
+    col = lambda nm: np.stack(
+        [phi[:, :, pos[n]] if n in pos else np.zeros((12, 6)) for n in nm], -1
+    )
     k = 7
     Ps, Pc_ = col(sel.names_of(si))[k], col(sel.names_of(ci))[k]
     Jx = np.hstack([Ps, -Pc_])

@@ -1,6 +1,7 @@
 """Two-way range and Doppler against an independent numpy light-time solution and differences.
 
-The spacecraft is the EML2 test geometry k·x_moon(t) + (0, 0, 20000 km), k = 1 + 61350 km/|r_moon(t0)|
+The spacecraft is the EML2 test geometry k·x_moon(t) + (0, 0, 20000 km),
+k = 1 + 61350 km/|r_moon(t0)|
 (the offset, like a halo's amplitude, keeps the Earth–spacecraft line off the lunar disc): the model
 reads it from `lumiojax.Ephemeris`, the numpy reference from jplephem directly (two-part Julian
 dates), so "the same positions" come from two independent readers of DE421.
@@ -16,8 +17,7 @@ import pytest
 from jplephem.spk import SPK
 
 import lumiojax as lj
-from lumiojax import measurements as M
-from lumiojax import stations as S
+from lumiojax import measurements as M, stations as S
 from lumiojax.constants import C_LIGHT, DAY, GM, JD_J2000
 from lumiojax.ephemeris import default_kernel_path
 from lumiojax.frames import EarthOrientation, itrs_to_gcrs_and_rate

@@ -172,7 +172,8 @@ def test_gradient_equals_central_differences(J, shape_model, method):
     h = 1e-4
     fd = np.stack([(np.asarray(f(model, x + h * e)) - np.asarray(f(model, x - h * e))) / (2 * h)
                    for e in np.eye(2)], axis=1)
-    print(f"{shape_model}, {method}: d sigma_RTN / d(ln sigma_t, ln sigma_shape) [m] {g.ravel() * 1e3}; "
+    print(f"{shape_model}, {method}: d sigma_RTN / d(ln sigma_t, ln sigma_shape) [m] "
+          f"{g.ravel() * 1e3}; "
           f"FD {fd.ravel() * 1e3}")
     assert np.all(np.isfinite(g)) and np.any(g != 0)
     np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max())

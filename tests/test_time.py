@@ -1,8 +1,8 @@
 """Time conversions against astropy and exact calendar facts."""
 
+import astropy.units as u
 import numpy as np
 import pytest
-import astropy.units as u
 from astropy.time import Time
 
 import lumiojax
@@ -21,7 +21,8 @@ def test_x64_enabled_at_import():
 def test_j2000_is_zero():
     # J2000.0 is defined as 2000-01-01 12:00:00 TDB (≈ TT): independent of our code.
     assert ljt.tdb(Time("2000-01-01T12:00:00", scale="tdb")) == 0.0
-    # The same instant in UTC is 64.184 s earlier on the TT clock (TAI-UTC = 32 s, TT-TAI = 32.184 s);
+    # The same instant in UTC is 64.184 s earlier on the TT clock (TAI-UTC = 32 s,
+    # TT-TAI = 32.184 s);
     # TDB-TT is a millisecond-level periodic term.
     t = ljt.tdb("2000-01-01T11:58:55.816")
     assert abs(t) < 2e-3
@@ -30,7 +31,8 @@ def test_j2000_is_zero():
 def test_known_epoch_offset():
     # 2028-01-01T00:00:00 UTC: 28 years of days from J2000 noon + leap-second offset (TAI-UTC = 37 s
     # since 2017) + 32.184 s (TT-TAI). TDB-TT < 2 ms.
-    days = (np.datetime64("2028-01-01T00:00:00") - np.datetime64("2000-01-01T12:00:00")) / np.timedelta64(1, "s")
+    days = ((np.datetime64("2028-01-01T00:00:00") - np.datetime64("2000-01-01T12:00:00"))
+            / np.timedelta64(1, "s"))
     expected = days + 37.0 + 32.184
     assert abs(ljt.tdb("2028-01-01T00:00:00") - expected) < 2e-3
 

@@ -13,11 +13,13 @@ sigmas and masks, so a sweep over noise or a priori sigmas is ``jax.vmap`` on st
 - `montecarlo`: `estimate` (optimistix Gauss–Newton / Levenberg–Marquardt), `monte_carlo`, NEES.
 """
 
-from . import batch as batch
-from . import consider as consider
-from . import mapping as mapping
-from . import montecarlo as montecarlo
-from . import parameters as parameters
+from . import (
+    batch as batch,
+    consider as consider,
+    mapping as mapping,
+    montecarlo as montecarlo,
+    parameters as parameters,
+)
 from .batch import (
     BatchCovariance as BatchCovariance,
     Estimate as Estimate,

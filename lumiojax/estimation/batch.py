@@ -17,10 +17,12 @@ scaled information matrix $\tilde N = \tilde H_s^T\tilde H_s + I$ has eigenvalue
 formulations, which agree to rounding (a test checks it):
 
 - ``method="qr"`` (default, square-root information): QR of the stacked
-  $\begin{bmatrix}\tilde H_s & \tilde H_c\\ I & 0\end{bmatrix} = Q\begin{bmatrix}R & Z\\ 0 & \cdot\end{bmatrix}$,
+  $\begin{bmatrix}\tilde H_s & \tilde H_c\\ I & 0\end{bmatrix}
+  = Q\begin{bmatrix}R & Z\\ 0 & \cdot\end{bmatrix}$,
   so $\tilde P = R^{-1}R^{-T}$ and $\tilde S = -R^{-1} Z$; the condition number of $\tilde N$
   is never formed squared.
-- ``method="normal"``: Cholesky of $\tilde N$ (`jax.scipy.linalg.cho_factor`), $\tilde P = \tilde N^{-1}$,
+- ``method="normal"``: Cholesky of $\tilde N$ (`jax.scipy.linalg.cho_factor`),
+  $\tilde P = \tilde N^{-1}$,
   $\tilde S = -\tilde P\,\tilde H_s^T \tilde H_c$.
 
 Both unscale with $P = D_s\tilde P D_s$, $S = D_s\tilde S D_c^{-1}$. The reported condition
@@ -453,7 +455,8 @@ def limb_timing_sigma(
     $\delta\rho$, hence the event time by $\delta\rho/|dE/dt|$; independent per event (local
     topography), it adds $(\sigma_{shape}/|dE/dt|)^2$ to the timing variance:
 
-    $$\sigma_i = \sqrt{\sigma_{t,i}^2 + (\sigma_{shape}/|\dot E_i|)^2}\quad\text{(occultation rows)}.$$
+    $$\sigma_i = \sqrt{\sigma_{t,i}^2 + (\sigma_{shape}/|\dot E_i|)^2}
+    \quad\text{(occultation rows)}.$$
 
     Other rows keep `sigma_time`. `limb_sigma` may be traced, so a sweep over the shape sigma is
     a vmap.
@@ -665,9 +668,13 @@ def multi_arc_covariance(
     if sig.shape != (na, m) or mask.shape != (na, m):
         raise ValueError(f"sigma_obs {sig.shape} and mask {mask.shape} must be ({na}, {m})")
     if dl_all.shape != (na, Hl.shape[2]):
-        raise ValueError(f"local_apriori_sigma has shape {dl_all.shape}; expected {(na, Hl.shape[2])}")
+        raise ValueError(
+            f"local_apriori_sigma has shape {dl_all.shape}; expected {(na, Hl.shape[2])}"
+        )
     if dg_all.shape != (Hg.shape[2],):
-        raise ValueError(f"global_apriori_sigma has shape {dg_all.shape}; expected ({Hg.shape[2]},)")
+        raise ValueError(
+            f"global_apriori_sigma has shape {dg_all.shape}; expected ({Hg.shape[2]},)"
+        )
     ls = _static_idx(local_solve_idx, Hl.shape[2], "local_solve_idx")
     lc = _static_idx(local_consider_idx, Hl.shape[2], "local_consider_idx")
     gs = _static_idx(global_solve_idx, Hg.shape[2], "global_solve_idx")

@@ -34,7 +34,7 @@ same way so that their Jacobian columns are recognised):
 **Patterns.** `ParameterSet.with_role` and friends take glob patterns on the flat names in
 which only ``*`` (any run of characters) and ``?`` (one character) are wild; brackets are
 literal, so ``"y0[0]"`` names exactly that column and ``"stochastic[*"`` every stochastic one.
-"""
+"""  # noqa: E501 (a Markdown table row above cannot be wrapped)
 
 from __future__ import annotations
 

@@ -57,7 +57,7 @@ def _ratio(n: int, m: int, k: int, j: int) -> float:
     return math.sqrt(_norm_sq(n, m) / _norm_sq(k, j))
 
 
-@ft.lru_cache(maxsize=None)
+@ft.cache
 def _factors(degree: int) -> dict[str, np.ndarray]:
     """Host-side constants for a given degree (static, cached)."""
     n1 = degree + 1  # the V/W functions are needed up to degree + 1 for the gradient

@@ -109,7 +109,9 @@ def stochastic_acceleration(
         # Traced edges (an arc's batches passed through jit, so arcs share one compilation): the
         # values are checked where they were made (`Dynamics`, `batch_edges`); the shape here.
         if edges.ndim != 1 or edges.shape[0] < 2:
-            raise ValueError(f"batch edges must be a 1-D array of >= 2 epochs, got shape {edges.shape}")
+            raise ValueError(
+                f"batch edges must be a 1-D array of >= 2 epochs, got shape {edges.shape}"
+            )
         e = jnp.asarray(edges, dtype=float)
     else:
         e = jnp.asarray(_check_edges(edges))

@@ -18,7 +18,8 @@ the instantaneous distance. The map contracts by $|\dot{\mathbf r}|/c \approx 10
 Earth's 30 km/s), so from an initial error of ~1e-4 s the steps shrink to 1e-8, 1e-12 and
 < 1e-15 s: the third step already converges to float64 resolution (the last step's size is
 returned by `light_time` and tested). The iterations run in a fixed-count `lax.fori_loop`, so
-`jax.jacfwd` differentiates through them; the derivative of a contraction converges at the same rate.
+`jax.jacfwd` differentiates through them; the derivative of a contraction converges at the same
+rate.
 
 *Positions.* $S = E + R(t)\,(r_{ITRS} + \delta r)$ and $B = E + x_{sc}$, with $E$ the Earth's SSB
 position (DE), $R$ the ITRS→GCRS rotation (with the EOP offsets) and $x_{sc}$ the propagated

@@ -251,8 +251,6 @@ class ReferenceTrajectory(eqx.Module):
 
         Geocentric ICRF state (6,) [km, km/s] from `lumiojax.propagation.propagate`.
         """
-        from ..propagation import propagate
-
         t = float(t)
         pe = np.asarray(self.patch_epochs)
         if not pe[0] <= t <= pe[-1]:

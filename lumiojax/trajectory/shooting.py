@@ -39,8 +39,7 @@ from jaxtyping import Array, Float
 
 from ..dynamics import Dynamics, Params
 from ..ephemeris import Ephemeris
-from ..propagation import _solve as _integrate
-from ..propagation import state_transition
+from ..propagation import _solve as _integrate, state_transition
 from .cr3bp import TIME_UNIT
 from .halo import HaloOrbit, rotating_to_inertial
 
