@@ -256,8 +256,8 @@ def main():
         print(f"heyoka {hy.__version__}")
     except ImportError:
         hy = None
-        print(f"heyoka not installed: its reference figure {1e3 * HEYOKA_REFERENCE_S} ms from the "
-              "issue text is used instead")
+        print(f"heyoka not installed: its reference figure {1e3 * HEYOKA_REFERENCE_S:.1f} ms "
+              "from the issue text is used instead")
 
     t0 = float(tdb("2028-01-01T00:00:00"))
     t1 = t0 + 15 * DAY

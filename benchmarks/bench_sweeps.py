@@ -1,7 +1,7 @@
 """Benchmark: 1000 noise / shape-sigma configurations on stored Jacobians vs the base run.
 
 Run:  python benchmarks/bench_sweeps.py [--cycle 14] [--configs 1000] [--qr-configs 50]
-                                        [--repeats 2] [--out FILE.json]
+                                        [--repeats 2] [--methods LIST] [--out FILE.json]
 
 Base run (what one science cycle costs before any sweep), exactly as `study.run_study` does it
 for that cycle: the packaged reference (`reference_trajectory()`), the cycle's exact start state,
@@ -17,7 +17,8 @@ radiometric + occultations scenario, default per-event limb model): the default 
 (``grid_stride=6``), the square-root information update (``method="sqrt"``) and the
 normal-equation path (``method="gram"``) on the full grid, and the QR path
 (``method="qr"``, `batch_covariance` per configuration) on the first `--qr-configs` of them,
-scaled linearly to `--configs`. Each is timed after compilation (its first call, minus the best
+scaled linearly to `--configs` (`--methods` picks a subset, e.g. ``whitened,qr`` on an
+accelerator whose time is short). Each is timed after compilation (its first call, minus the best
 later one, is reported as compile time), best of `--repeats`; the construction of the
 `ArcSensitivity` (the stored radiometric information, the RTN rows of Φ) is inside each
 `sweep_arc` call and is also timed alone. Prints the ratios sweep/base (warm and fresh) against
@@ -65,6 +66,16 @@ def _reference():
         R.generate_reference = orig
 
 
+#: The sweeps timed: key -> (label, `ArcSensitivity` options).
+SWEEPS = {
+    "whitened": ("whitened, stride 1", dict(grid_stride=1)),
+    "whitened6": ("whitened, stride 6", dict(grid_stride=6)),
+    "sqrt": ("sqrt, stride 1", dict(method="sqrt")),
+    "gram": ("gram, stride 1", dict(method="gram")),
+    "qr": ("qr, stride 1", dict(method="qr")),
+}
+
+
 def base_run(number, eph, eo, catalog, config):
     """One cycle's reference, plan and Jacobians, as `run_study(cycles=[number])` makes them."""
     from lumiojax.forces.stochastic import batch_edges
@@ -101,10 +112,15 @@ def main(argv=None):
     ap.add_argument("--qr-configs", type=int, default=50,
                     help="configurations timed on the QR path (scaled to --configs)")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--methods", default=",".join(SWEEPS),
+                    help=f"comma-separated subset of {','.join(SWEEPS)} (default: all)")
     ap.add_argument("--out", default=None, help="also write the numbers to this JSON file")
     a = ap.parse_args(argv)
     if a.configs < 1 or not 1 <= a.qr_configs <= a.configs or a.repeats < 1:
         ap.error("need --configs >= 1, 1 <= --qr-configs <= --configs, --repeats >= 1")
+    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    if not methods or any(m not in SWEEPS for m in methods):
+        ap.error(f"--methods: give a comma-separated subset of {','.join(SWEEPS)}")
 
     from lumiojax.ephemeris import Ephemeris
     from lumiojax.frames import EarthOrientation
@@ -136,11 +152,9 @@ def main(argv=None):
     sig_s = 10 ** rng.uniform(-4, 0, a.configs)  # [km]
     q = slice(0, a.qr_configs)
     runs = {}
-    for label, kw, sl in (("whitened, stride 1", dict(grid_stride=1), slice(None)),
-                          ("whitened, stride 6", dict(grid_stride=6), slice(None)),
-                          ("sqrt, stride 1", dict(method="sqrt"), slice(None)),
-                          ("gram, stride 1", dict(method="gram"), slice(None)),
-                          ("qr, stride 1", dict(method="qr"), q)):
+    for key in methods:
+        label, kw = SWEEPS[key]
+        sl = q if key == "qr" else slice(None)
         first, best, out = timed(lambda: sweep_arc(J, sig_t[sl], sig_s[sl], **kw), a.repeats)
         n = out.shape[0]
         build, _, model = timed(lambda: ArcSensitivity(J, **kw), 0)
@@ -149,11 +163,15 @@ def main(argv=None):
                            build_s=build, scaled_s=best * scale, out=out,
                            grid=int(model.ts.size), finite=bool(np.all(np.isfinite(out))))
     ok = all(r["finite"] for r in runs.values())
-    w1, w6, sq, gr, qr = (runs[k]["out"] for k in runs)
-    d_stride = float(np.max(np.abs(w6 / w1 - 1)))
-    d_qr = float(np.max(np.abs(w1[q] / qr - 1)))
-    d_sqrt = float(np.max(np.abs(sq[q] / qr - 1)))
-    d_gram = float(np.max(np.abs(gr[q] / qr - 1)))
+    out = {key: runs[SWEEPS[key][0]]["out"] for key in methods}
+
+    def rel(x, y, sl=slice(None)):
+        # Largest relative difference of two sweeps (None when one of them was not run).
+        return None if x not in out or y not in out else float(
+            np.max(np.abs(out[x][sl] / out[y][sl] - 1)))
+
+    d_stride = rel("whitened6", "whitened")
+    d_qr, d_sqrt, d_gram = (rel(k, "qr", q) for k in ("whitened", "sqrt", "gram"))
     model = ArcSensitivity(J)
     cond = {}
     for x in ((config.occultation_sigma_s, config.shape_sigma_km), (0.01, 1e-4)):
@@ -174,14 +192,16 @@ def main(argv=None):
     print(f"(QR path timed on {a.qr_configs} configurations, scaled linearly to {a.configs}; "
           "'run s' includes building the ArcSensitivity, shown alone under 'build s')")
     print(f"target: {a.configs} configurations < 1 % of the base run")
-    print(f"max |stride 6 / stride 1 - 1| over {a.configs} configurations: {d_stride:.2e}")
-    print(f"max |whitened / qr - 1| over {a.qr_configs} configurations: {d_qr:.2e}; "
-          f"max |sqrt / qr - 1|: {d_sqrt:.2e}; max |gram / qr - 1|: {d_gram:.2e}")
+    fmt = lambda x: "not run" if x is None else f"{x:.2e}"  # noqa: E731
+    print(f"max |stride 6 / stride 1 - 1| over {a.configs} configurations: {fmt(d_stride)}")
+    print(f"max |whitened / qr - 1| over {a.qr_configs} configurations: {fmt(d_qr)}; "
+          f"max |sqrt / qr - 1|: {fmt(d_sqrt)}; max |gram / qr - 1|: {fmt(d_gram)}")
     for k, v in cond.items():
         print(f"cond(scaled information N_ss) at {k}: {v['N']:.3e}; diagonally equilibrated "
               f"{v['equilibrated']:.3e}")
+    first_out = next(iter(out.values()))
     print(f"all finite: {ok}; example (1st configuration: {sig_t[0]:.3g} s, {sig_s[0] * 1e3:.3g} "
-          f"m) sigma R/T/N = {np.round(w1[0] * 1e3, 3)} m")
+          f"m, {methods[0]}) sigma R/T/N = {np.round(first_out[0] * 1e3, 3)} m")
     print(f"load average (1, 5, 15 min) at start {load[0]}, at end "
           f"{tuple(round(x, 2) for x in load[1])}"
           f" on {os.cpu_count()} CPUs")
@@ -196,7 +216,9 @@ def main(argv=None):
                    condition_number=cond, loadavg=load,
                    sweeps={k: {kk: vv for kk, vv in r.items() if kk != "out"}
                            | {"ratio_warm": r["scaled_s"] / base_warm,
-                              "ratio_fresh": r["scaled_s"] / base_first}
+                              "ratio_fresh": r["scaled_s"] / base_first,
+                              # the first configurations' sigmas [km], to compare devices
+                              "first_sigmas_km": np.asarray(r["out"][:20]).tolist()}
                            for k, r in runs.items()})
         with open(a.out, "w") as f:
             json.dump(res, f, indent=2)
