@@ -578,6 +578,16 @@ def _refine(observer, eph, stars, lo, hi, used, ξ, g):
     ), order
 
 
+#: Floors of the padded shapes (powers of two) of the search's stages: the speed scan's epochs,
+#: the coarse grid's epochs, the fine samples of the flat geometry and the event slots of the
+#: refinement. Arcs of different lengths and counts then reuse one compiled program per stage
+#: (a new shape costs 0.5–6 s of compilation per stage; the padding costs milliseconds).
+_MIN_SCAN = 1024
+_MIN_COARSE = 512
+_MIN_FINE_SAMPLES = 1 << 17
+_MIN_CAPACITY = 512
+
+
 def _next_pow2(n: int, lo: int = 16) -> int:
     return max(lo, 1 << max(0, int(n) - 1).bit_length())
 
@@ -674,7 +684,8 @@ def find_events(
     - `moon_radius`: ξ [km] > 0.
     - `step`, `coarse_step`: override the fine and coarse steps [s] (see above); `Events.step`
       reports the smallest fine step used.
-    - `capacity`: event slots; default: the number found, rounded up to a power of two. When
+    - `capacity`: event slots; default: the number found, rounded up to a power of two, at least
+      512 (so that arcs with different counts share one compiled refinement). When
       more events are found than slots, `overflow` is set and a `UserWarning` says so.
     - `graze_threshold`: [km/s].
     - `batch_size`: stars (and candidates) per vectorised batch; memory knob.
@@ -703,8 +714,12 @@ def find_events(
     _check_span(observer, ephemeris, t0, t1)
 
     # 1. Global Lipschitz bound of E from a scan of the relative velocity: sets the coarse grid.
+    # The scan and the coarse grid are padded (_MIN_SCAN, _MIN_COARSE) by repeating t1: a
+    # repeated epoch adds nothing to a maximum, and its zero-width intervals are cut off again.
     n_scan = max(8, math.ceil((t1 - t0) / 1800.0))
-    vmax, dv = _speed_scan(observer, ephemeris, jnp.linspace(t0, t1, n_scan + 1))
+    ts_scan = np.linspace(t0, t1, n_scan + 1)
+    ts_scan = np.r_[ts_scan, np.full(_next_pow2(ts_scan.size, _MIN_SCAN) - ts_scan.size, t1)]
+    vmax, dv = _speed_scan(observer, ephemeris, jnp.asarray(ts_scan))
     L_glob = 1.1 * (float(vmax) + float(dv)) + _LIPSCHITZ_MARGIN
     if step is not None and not (math.isfinite(float(step)) and float(step) > 0.0):
         raise ValueError(f"step must be a positive number of seconds, got {step}")
@@ -716,21 +731,21 @@ def find_events(
     nc = max(1, math.ceil((t1 - t0) / H - 1e-9))
     tc_np = np.minimum(t0 + H * np.arange(nc + 1), t1)
     tc_np[-1] = t1
-    tc = jnp.asarray(tc_np)
+    tc = jnp.asarray(np.r_[tc_np, np.full(_next_pow2(nc + 1, _MIN_COARSE) - (nc + 1), t1)])
 
     # 2. Coarse screen of every star (local Lipschitz bounds per interval).
     stars = _catalog_stars(catalog)
     flags, L_k = _coarse_flags(
         observer, ephemeris, stars, tc, jnp.asarray(ξ), batch_size=batch_size
     )
-    si, ki = np.nonzero(np.asarray(flags))
+    si, ki = np.nonzero(np.asarray(flags)[:, :nc])
     n_cand = int(si.size)
 
     # 3. Fine sampling. The step of interval k is h_k = ξ g / L_k² (or `step`); intervals are
     # grouped by the power of two of their sample count, so each group is one static shape.
     # The star-independent geometry is computed once per flagged interval.
     widths = np.diff(tc_np)
-    L_k = np.asarray(L_k)
+    L_k = np.asarray(L_k)[:nc]
     h_k = np.full(nc, float(step)) if step is not None else np.clip(ξ * g / L_k**2, 1e-2, 60.0)
     m_k = np.array([_next_pow2(int(math.ceil(w / hh - 1e-9)), 1) for w, hh in zip(widths, h_k)])
     m_k = np.minimum(m_k, 1 << 14)
@@ -743,14 +758,15 @@ def find_events(
         ts_f = np.concatenate(
             [tc_np[k] + widths[k] * (np.arange(mm + 1) / mm) for k, mm in zip(ku, mu)]
         )
-        n_f = _next_pow2(ts_f.size)
+        n_f = _next_pow2(ts_f.size, _MIN_FINE_SAMPLES)
         ts_fp = jnp.asarray(np.r_[ts_f, np.full(n_f - ts_f.size, ts_f[0])])
         d_f, r_f = _flat_geometry(observer, ephemeris, ts_fp, batch_size=1024)
         lo_l, hi_l, row_l = [], [], []
         # One static shape per power-of-two sample count (few: the counts are powers of two).
         for mb in np.unique(mu[uc]):
             sel = np.flatnonzero(mu[uc] == mb)
-            nb = _next_pow2(sel.size)
+            # At least ~_MIN_FINE_SAMPLES samples per group (and at most 512 rows of padding).
+            nb = _next_pow2(sel.size, min(512, max(1, _MIN_FINE_SAMPLES // int(mb))))
             selp = np.r_[sel, np.full(nb - sel.size, sel[0])]
             idx = off[uc[selp]][:, None] + np.arange(mb + 1)[None, :]
             stars_b = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[jnp.asarray(si[selp])], stars)
@@ -767,7 +783,7 @@ def find_events(
         lo = hi = np.zeros(0)
         rows = np.zeros(0, np.int64)
     count = int(lo.size)
-    cap = _next_pow2(count) if capacity is None else int(capacity)
+    cap = _next_pow2(count, _MIN_CAPACITY) if capacity is None else int(capacity)
     # Earliest brackets first, so an overflow drops the latest events.
     first = np.argsort(lo, kind="stable")[:cap]
     n_used = first.size

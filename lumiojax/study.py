@@ -200,9 +200,10 @@ def _visibility_stage(traj, eph, stars, ts, rules):
 
 
 def _visibility(traj, eph, catalog, ev, rules):
-    # Padded to a power of two (repeating the first event) so arcs share the compilation.
+    # Padded to a power of two, at least 512 (repeating the first event), so arcs share the
+    # compilation (~1.2 s for each new shape; 512 events take milliseconds).
     n = int(ev["t"].size)
-    rows = _pad_index(n, _pow2(n))
+    rows = _pad_index(n, max(512, _pow2(n)))
     stars = catalog.select(np.asarray(ev["star"])[rows])
     out = _visibility_stage(traj, eph, stars, jnp.asarray(np.asarray(ev["t"])[rows]), rules)
     return jax.tree.map(lambda a: np.asarray(a)[:n], out)
