@@ -233,6 +233,21 @@ def station_state_gcrs(
     return jnp.concatenate([R @ r, dR @ r])
 
 
+#: Epochs of `build_schedule`'s elevation grid are padded to a multiple of this.
+_GRID_BLOCK = 8192
+
+
+@eqx.filter_jit
+def _elevations(state_fn, eo, r_itrs, lat, lon, ts):
+    """Geometric elevation [rad] of every station at every epoch, (n, S)."""
+
+    def one(t):
+        r = state_fn(t)[:3]
+        return jax.vmap(lambda ri, la, lo: _el_az(r, t, eo, ri, la, lo)[0])(r_itrs, lat, lon)
+
+    return jax.vmap(one)(ts)
+
+
 def _el_az(r_sc_gcrs, t, eo, r_itrs, lat, lon, d_xp=0.0, d_yp=0.0, d_ut1=0.0):
     rho = gcrs_to_itrs(eo, t, d_xp, d_yp, d_ut1) @ r_sc_gcrs - r_itrs
     e, n, u = enu_matrix(lat, lon) @ rho
@@ -472,15 +487,13 @@ def build_schedule(
     lat = jnp.asarray([math.radians(s.lat_deg) for s in st])
     lon = jnp.asarray([math.radians(s.lon_deg) for s in st])
 
-    @jax.jit
-    def elevations(ts):
-        def one(t):
-            r = trajectory_state_fn(t)[:3]
-            return jax.vmap(lambda ri, la, lo: _el_az(r, t, eo, ri, la, lo)[0])(r_itrs, lat, lon)
-
-        return jax.vmap(one)(ts)
-
-    el = np.degrees(np.asarray(elevations(jnp.asarray(grid))))  # (2K+1, S)
+    # Padded to a multiple of _GRID_BLOCK epochs (the last repeated, then cut off), so cycles of
+    # different lengths share one compiled program when the state function is a pytree (a
+    # `Trajectory`'s bound `state`).
+    n_pad = -grid.size % _GRID_BLOCK
+    ts = jnp.asarray(np.r_[grid, np.full(n_pad, grid[-1])])
+    el = np.degrees(np.asarray(_elevations(trajectory_state_fn, eo, r_itrs, lat, lon, ts)))
+    el = el[: grid.size]  # (2K+1, S)
     vis_pt = el >= mask_deg
     vis = vis_pt[0:-1:2] & vis_pt[1::2] & vis_pt[2::2]  # (K, S): edges and centre
     el_c = el[1::2]  # at the time tags
