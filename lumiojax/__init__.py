@@ -10,12 +10,23 @@ triangular solves of the covariance analysis) runs on OpenBLAS, whose threads fi
 for the cores; on the 2-core development host a 340 x 147 QR took 2.4x longer idle and up to
 400x longer with a JAX job beside it (`benchmarks/README.md`).
 
+And it raises XLA:CPU's ``xla_cpu_small_while_loop_byte_threshold`` in ``XLA_FLAGS`` (unless
+``XLA_FLAGS`` sets it or ``LUMIOJAX_KEEP_XLA_FLAGS`` is set), so that a diffrax solve compiles
+into one kernel instead of dispatching every fused kernel of every Runge-Kutta stage: the
+15-day EML2 arc with its state transition matrix runs ~7x faster on CPU, with the same numbers
+(`lumiojax._xla_flags`). XLA reads ``XLA_FLAGS`` once, so import lumiojax before the first JAX
+computation (it warns otherwise).
+
 Internal units are stated once, in `lumiojax.constants`: km, s (TDB seconds past J2000), kg, rad.
 """
 
 import os as _os
 
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from . import _xla_flags  # noqa: E402
+
+_xla_flags.apply()
 
 import jax as _jax  # noqa: E402
 
