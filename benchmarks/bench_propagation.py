@@ -6,7 +6,8 @@ Run:  python benchmarks/bench_propagation.py [--quick] [--repeats 7] [--degree 2
 
 `--quick` runs Part 1 only (about a minute) and scales scipy's STM time from one integration.
 heyoka is timed in compact mode (compiles in seconds); `--heyoka-noncompact` adds its
-non-compact mode, which runs ~3x faster but took over 6 minutes to compile on the 2-core host.
+non-compact mode, which runs faster (2.8 ms instead of 4.4 ms for the 6x6 STM on the 2-core host,
+2026-12-15) and compiles slower (113 s with the GM columns); the faster mode is the one compared.
 
 Arc: 15 days from 2028-01-01 00:00 UTC (as TDB s), starting near EML2 on the Earth–Moon line,
 y0 = k·(geocentric Moon state), k = 1 + 61350 km / |r_moon|.
@@ -241,8 +242,8 @@ def main():
                     help="Part 2: max_steps of the solves (the dense propagation row keeps a "
                     "buffer of that many steps); default: propagate's own")
     ap.add_argument("--heyoka-noncompact", action="store_true",
-                    help="also time heyoka with compact_mode=False (faster run, compile takes "
-                    "minutes)")
+                    help="also time heyoka with compact_mode=False (faster run, slower compile: "
+                    "~2 min with the GM columns)")
     ap.add_argument("--repeats", type=int, default=None, help="timed repeats (best is reported)")
     args = ap.parse_args()
     rep = args.repeats or 10
@@ -250,6 +251,8 @@ def main():
     print(f"jax {jax.__version__}, devices: {jax.devices()}, "
           f"{platform.processor() or platform.machine()},"
           f" {os.cpu_count()} CPUs; {load()}")
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r} (lumiojax raises XLA:CPU's "
+          "small-while-loop threshold at import unless told not to: lumiojax._xla_flags)")
     try:
         import heyoka as hy
 
@@ -336,7 +339,8 @@ def main():
     print("  ratios (time / time, after compile; < 1 means lumiojax is faster):")
     print(f"    lumiojax / scipy   (state + STM): {t_stm / t_sp_stm:.4f}  "
           f"(scipy / lumiojax = {t_sp_stm / t_stm:.0f}x)")
-    print(f"    lumiojax / heyoka  (state + STM): {t_stm / t_hy:.2f}  {hy_note}")
+    print(f"    lumiojax / heyoka  (state + STM): {t_stm / t_hy:.2f}  {hy_note}"
+          "  (target from the issue: <= 1)")
 
     if args.quick:
         print("\nPart 2 (full model) skipped with --quick: its Jacobian compiles for minutes."
@@ -394,9 +398,10 @@ def main():
     print(f"    lumiojax point masses 9 col. / scipy point masses 9 col.: {t_pm9 / t_sp9:.4f}")
     ref9 = t_hy9 if t_hy9 is not None else HEYOKA_REFERENCE_S
     what = "heyoka point masses 9 col." if t_hy9 is not None else "heyoka reference 5.9 ms (6 col.)"
-    print(f"    lumiojax point masses 9 col. / {what}: {t_pm9 / ref9:.2f}")
+    print(f"    lumiojax point masses 9 col. / {what}: {t_pm9 / ref9:.2f}  "
+          "(the full model's code path, all columns, on heyoka's model; target: <= 1)")
     print(f"    lumiojax full model {ncols} col. / {what}: {t_full / ref9:.1f}  "
-          "(target from the issue: <= 1)")
+          "(different models: fields, SRP, 152 columns against point masses; no target)")
     print(f"\n{load()}")
     kernel.close()
 

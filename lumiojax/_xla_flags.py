@@ -1,24 +1,27 @@
 """XLA:CPU's small-while-loop threshold, raised when lumiojax is imported.
 
-From jaxlib 0.7, XLA:CPU runs a compiled program as a sequence of "thunks" (one per fused kernel,
-copy, loop...), dispatched one after another by its runtime. A ``while`` loop whose body moves more
-than ``xla_cpu_small_while_loop_byte_threshold`` bytes per iteration (1024 by default in jaxlib 0.7
-to 0.11) is executed that way: every iteration pays the dispatch of every kernel in its body.
-Below the threshold, XLA compiles the whole loop into one kernel (``SmallWhileLoopHoistingPass``).
+XLA:CPU runs a compiled program as a sequence of "thunks" (one per fused kernel, copy, loop...),
+dispatched one after another by its runtime. A ``while`` loop whose body moves more than
+``xla_cpu_small_while_loop_byte_threshold`` bytes per iteration (reads and writes; 1024 by
+default in jaxlib 0.10.2, the one measured here) is executed that way: every iteration pays the
+dispatch of every kernel in its body. Below the threshold, XLA compiles the whole loop into one
+kernel (``SmallWhileLoopHoistingPass``). pyhgf, which applies the same setting, reports the
+option read from jaxlib 0.7; older jaxlib is left alone here.
 
 A diffrax solve is a loop over steps holding a loop over Runge-Kutta stages, on a state of a few
 dozen numbers: nearly all of its time is dispatch. On the development host the 15-day EML2 arc
 with its 6x6 state transition matrix takes 4.9 ms at the default threshold and 0.71 ms with
-``1_000_000_000`` (`benchmarks/README.md`, ``bench_propagation.py``), with identical numbers; the
-full-model 152-column Jacobian 1.31 s -> 0.61 s, and the paper's study (quick) 164 s -> 132 s
-with bit-identical tables.
+``1_000_000_000`` (`benchmarks/README.md`, ``bench_propagation.py``), with identical numbers, and
+the full-model 152-column Jacobian 1.31 s -> 0.61 s. The paper's study is bound by compilation,
+so it gains little (quick setting 132-173 s against 164-179 s in alternating runs, within the
+host's noise), with bit-identical tables.
 
 XLA reads ``XLA_FLAGS`` once, when JAX starts its first backend, so this must run before any JAX
 computation: `lumiojax/__init__.py` calls `apply()` before it imports JAX. It changes nothing when
 
 - ``LUMIOJAX_KEEP_XLA_FLAGS`` is set (to anything non-empty);
 - ``XLA_FLAGS`` already sets ``xla_cpu_small_while_loop_byte_threshold`` (the user's choice wins);
-- the installed jaxlib is older than 0.7 (its CPU runtime does not read the option).
+- the installed jaxlib is older than 0.7 (not known to read the option).
 
 A loop that contains a custom call (LAPACK, a host callback such as ``eqx.error_if``) is never
 hoisted, whatever the threshold; such loops run as before.
