@@ -163,12 +163,12 @@ def main(argv=None):
                            build_s=build, scaled_s=best * scale, out=out,
                            grid=int(model.ts.size), finite=bool(np.all(np.isfinite(out))))
     ok = all(r["finite"] for r in runs.values())
-    out = {key: runs[SWEEPS[key][0]]["out"] for key in methods}
+    outs = {key: runs[SWEEPS[key][0]]["out"] for key in methods}
 
     def rel(x, y, sl=slice(None)):
         # Largest relative difference of two sweeps (None when one of them was not run).
-        return None if x not in out or y not in out else float(
-            np.max(np.abs(out[x][sl] / out[y][sl] - 1)))
+        return None if x not in outs or y not in outs else float(
+            np.max(np.abs(outs[x][sl] / outs[y][sl] - 1)))
 
     d_stride = rel("whitened6", "whitened")
     d_qr, d_sqrt, d_gram = (rel(k, "qr", q) for k in ("whitened", "sqrt", "gram"))
@@ -199,7 +199,7 @@ def main(argv=None):
     for k, v in cond.items():
         print(f"cond(scaled information N_ss) at {k}: {v['N']:.3e}; diagonally equilibrated "
               f"{v['equilibrated']:.3e}")
-    first_out = next(iter(out.values()))
+    first_out = next(iter(outs.values()))
     print(f"all finite: {ok}; example (1st configuration: {sig_t[0]:.3g} s, {sig_s[0] * 1e3:.3g} "
           f"m, {methods[0]}) sigma R/T/N = {np.round(first_out[0] * 1e3, 3)} m")
     print(f"load average (1, 5, 15 min) at start {load[0]}, at end "

@@ -592,6 +592,12 @@ def _next_pow2(n: int, lo: int = 16) -> int:
     return max(lo, 1 << max(0, int(n) - 1).bit_length())
 
 
+def _pad_pow2(a, lo: int, fill) -> np.ndarray:
+    """1-D `a` padded with `fill` to `_next_pow2(a.size, lo)` entries."""
+    a = np.asarray(a)
+    return np.r_[a, np.full(_next_pow2(a.size, lo) - a.size, fill, dtype=a.dtype)]
+
+
 def _as_epoch(x, name: str) -> float:
     try:
         v = float(x)
@@ -717,8 +723,7 @@ def find_events(
     # The scan and the coarse grid are padded (_MIN_SCAN, _MIN_COARSE) by repeating t1: a
     # repeated epoch adds nothing to a maximum, and its zero-width intervals are cut off again.
     n_scan = max(8, math.ceil((t1 - t0) / 1800.0))
-    ts_scan = np.linspace(t0, t1, n_scan + 1)
-    ts_scan = np.r_[ts_scan, np.full(_next_pow2(ts_scan.size, _MIN_SCAN) - ts_scan.size, t1)]
+    ts_scan = _pad_pow2(np.linspace(t0, t1, n_scan + 1), _MIN_SCAN, t1)
     vmax, dv = _speed_scan(observer, ephemeris, jnp.asarray(ts_scan))
     L_glob = 1.1 * (float(vmax) + float(dv)) + _LIPSCHITZ_MARGIN
     if step is not None and not (math.isfinite(float(step)) and float(step) > 0.0):
@@ -731,7 +736,7 @@ def find_events(
     nc = max(1, math.ceil((t1 - t0) / H - 1e-9))
     tc_np = np.minimum(t0 + H * np.arange(nc + 1), t1)
     tc_np[-1] = t1
-    tc = jnp.asarray(np.r_[tc_np, np.full(_next_pow2(nc + 1, _MIN_COARSE) - (nc + 1), t1)])
+    tc = jnp.asarray(_pad_pow2(tc_np, _MIN_COARSE, t1))
 
     # 2. Coarse screen of every star (local Lipschitz bounds per interval).
     stars = _catalog_stars(catalog)
@@ -758,16 +763,14 @@ def find_events(
         ts_f = np.concatenate(
             [tc_np[k] + widths[k] * (np.arange(mm + 1) / mm) for k, mm in zip(ku, mu)]
         )
-        n_f = _next_pow2(ts_f.size, _MIN_FINE_SAMPLES)
-        ts_fp = jnp.asarray(np.r_[ts_f, np.full(n_f - ts_f.size, ts_f[0])])
+        ts_fp = jnp.asarray(_pad_pow2(ts_f, _MIN_FINE_SAMPLES, ts_f[0]))
         d_f, r_f = _flat_geometry(observer, ephemeris, ts_fp, batch_size=1024)
         lo_l, hi_l, row_l = [], [], []
         # One static shape per power-of-two sample count (few: the counts are powers of two).
         for mb in np.unique(mu[uc]):
             sel = np.flatnonzero(mu[uc] == mb)
             # At least ~_MIN_FINE_SAMPLES samples per group (and at most 512 rows of padding).
-            nb = _next_pow2(sel.size, min(512, max(1, _MIN_FINE_SAMPLES // int(mb))))
-            selp = np.r_[sel, np.full(nb - sel.size, sel[0])]
+            selp = _pad_pow2(sel, min(512, max(1, _MIN_FINE_SAMPLES // int(mb))), sel[0])
             idx = off[uc[selp]][:, None] + np.arange(mb + 1)[None, :]
             stars_b = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[jnp.asarray(si[selp])], stars)
             ch = np.asarray(

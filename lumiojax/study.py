@@ -47,7 +47,7 @@ from .forces.stochastic import batch_edges
 from .frames import rtn_matrix
 from .measurements import doppler_2way, range_2way
 from .measurements.range import default_params as radiometric_params, noise_sigmas
-from .occultation import Star, find_events, occultation_time
+from .occultation import Star, _next_pow2, find_events, occultation_time
 from .parallel import sharded_map
 from .propagation import _linearised, flatten_names, propagate
 from .stars import T_HIPPARCOS, star_direction
@@ -203,14 +203,10 @@ def _visibility(traj, eph, catalog, ev, rules):
     # Padded to a power of two, at least 512 (repeating the first event), so arcs share the
     # compilation (~1.2 s for each new shape; 512 events take milliseconds).
     n = int(ev["t"].size)
-    rows = _pad_index(n, max(512, _pow2(n)))
+    rows = _pad_index(n, _next_pow2(n, 512))
     stars = catalog.select(np.asarray(ev["star"])[rows])
     out = _visibility_stage(traj, eph, stars, jnp.asarray(np.asarray(ev["t"])[rows]), rules)
     return jax.tree.map(lambda a: np.asarray(a)[:n], out)
-
-
-def _pow2(n: int) -> int:
-    return 1 << max(0, int(n) - 1).bit_length()
 
 
 def _pad_index(n: int, size: int) -> np.ndarray:
