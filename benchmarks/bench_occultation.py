@@ -31,6 +31,7 @@ from lumiojax import occultation as occ
 from lumiojax.constants import C_LIGHT, R_MOON
 from lumiojax.dynamics import Dynamics
 from lumiojax.ephemeris import Ephemeris
+from lumiojax.lumio import BASELINE
 from lumiojax.propagation import propagate
 from lumiojax.stars import load_catalog
 from lumiojax.time import tdb
@@ -109,7 +110,7 @@ def main():
     ms = np.asarray(eph.state("moon", t0, "earth"))
     y0 = jnp.asarray((1.0 + 61350.0 / np.linalg.norm(ms[:3])) * ms)
     traj = propagate(Dynamics(eph, relativity=False), y0, t0, t1)
-    cat = load_catalog(6.0)
+    cat = load_catalog(BASELINE.vmax)
     print(f"{len(cat)} stars V<6, 15-day EML2 point-mass arc from 2028-01-01")
 
     tic = time.perf_counter()

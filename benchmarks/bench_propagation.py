@@ -63,7 +63,7 @@ import lumiojax  # noqa: F401  (turns on float64 before any array is made)
 from lumiojax import constants
 from lumiojax.dynamics import Dynamics
 from lumiojax.ephemeris import Ephemeris, default_kernel_path
-from lumiojax.propagation import propagate, state_jacobian, state_transition
+from lumiojax.propagation import SolverOptions, propagate, state_jacobian, state_transition
 from lumiojax.time import tdb
 
 DAY = 86400.0
@@ -356,7 +356,7 @@ def main():
     full = Dynamics.lumio(eph, t0=t0, t1=t1, degree_earth=deg, degree_moon=deg)
     p_full = full.default_params()
     wrt = ["gm", "srp_scale", "stochastic"]
-    kw = {} if args.max_steps is None else {"max_steps": args.max_steps}
+    kw = {} if args.max_steps is None else {"options": SolverOptions(max_steps=args.max_steps)}
     jac_fn, jac_compile, (_, J_full, names_full) = lumiojax_jacobian(
         full, y0, t0, t1, ts, p_full, wrt, **kw)
     ncols = len(names_full)

@@ -37,11 +37,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from lumiojax.dynamics import Dynamics
-    from lumiojax.ephemeris import Ephemeris
-    from lumiojax.forces.stochastic import batch_edges
-    from lumiojax.frames import EarthOrientation
-    from lumiojax.lumio import reference_trajectory
-    from lumiojax.study import StudyConfig, _propagate_arc, run_study
+    from lumiojax.study import StudyConfig, prepare_study, propagate_arc, run_study
 
     out = args.out or tempfile.mkdtemp(prefix="lumiojax_bench_study_")
     tic = time.perf_counter()
@@ -49,21 +45,21 @@ def main(argv=None):
     wall = time.perf_counter() - tic
     t = s["timings_s"]
 
-    # Baseline: one propagation of the longest analysed cycle, compiled (run_study compiled it).
-    ref = reference_trajectory(progress=False)
-    eph = Ephemeris.default()
-    eo = EarthOrientation.build(eph.t_start, eph.t_stop)
+    # Baseline: one propagation of the longest analysed cycle, compiled (run_study compiled it),
+    # on the study's own set-up.
     cfg = StudyConfig()
+    setup = prepare_study(cfg)
+    ref = setup.reference
     c = max((ref.science_cycle(k) for k in s["cycles_analysed"]), key=lambda c: c.duration_days)
-    n_batches = max(batch_edges(cc.start, cc.end).size - 1 for cc in ref.cycles)  # as run_study
-    dyn = Dynamics.lumio(eph, t0=c.start, t1=c.end, earth_orientation=eo, n_batches=n_batches)
-    y0 = jnp.asarray(ref.exact_state(c.start, ref.dynamics(eph)))
-    args_ = (dyn, y0, jnp.asarray(c.start), jnp.asarray(c.end), cfg.rtol, cfg.atol)
-    jax.block_until_ready(_propagate_arc(*args_))
+    dyn = Dynamics.lumio(setup.eph, t0=c.start, t1=c.end, earth_orientation=setup.eo,
+                         n_batches=setup.n_batches)
+    y0 = jnp.asarray(ref.exact_state(c.start, setup.dynamics))
+    args_ = (dyn, y0, jnp.asarray(c.start), jnp.asarray(c.end), cfg.solver_options)
+    jax.block_until_ready(propagate_arc(*args_))
     reps = []
     for _ in range(3):
         t0 = time.perf_counter()
-        jax.block_until_ready(_propagate_arc(*args_).solution.ys)
+        jax.block_until_ready(propagate_arc(*args_).solution.ys)
         reps.append(time.perf_counter() - t0)
     prop = float(np.median(reps))
 

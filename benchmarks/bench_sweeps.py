@@ -4,7 +4,8 @@ Run:  python benchmarks/bench_sweeps.py [--cycle 14] [--configs 1000] [--qr-conf
                                         [--repeats 2] [--methods LIST] [--out FILE.json]
 
 Base run (what one science cycle costs before any sweep), exactly as `study.run_study` does it
-for that cycle: the packaged reference (`reference_trajectory()`), the cycle's exact start state,
+for that cycle on the study's set-up (`prepare_study`: the packaged reference, ephemeris, Earth
+orientation, catalogue; timed apart, not in the base run): the cycle's exact start state,
 `plan_arc` (propagation, tracking schedule, occultation search, camera rules; stochastic batches
 padded to the longest cycle's count) and `arc_jacobians` (two `jax.jacfwd` passes; rows padded
 with `ArcPadding.for_plans`). Timed (a) as the first call in the process, compilation included,
@@ -76,20 +77,16 @@ SWEEPS = {
 }
 
 
-def base_run(number, eph, eo, catalog, config):
-    """One cycle's reference, plan and Jacobians, as `run_study(cycles=[number])` makes them."""
-    from lumiojax.forces.stochastic import batch_edges
-    from lumiojax.study import ArcPadding, arc_jacobians, plan_arc
+def base_run(number, setup, config):
+    """One cycle's plan and Jacobians, as `run_study(cycles=[number])` makes them (on the
+    study's own set-up, `prepare_study`)."""
+    from lumiojax.study import ArcPadding, arc_jacobians, plan_cycles
 
-    ref, how = _reference()
-    c = ref.science_cycle(number)
-    n_batches = max(batch_edges(cc.start, cc.end).size - 1 for cc in ref.cycles)
-    y0 = ref.exact_state(c.start, ref.dynamics(eph))
-    plan = plan_arc(c.number, c.start, c.end, y0, eph=eph, eo=eo, catalog=catalog,
-                    config=config, n_batches=n_batches)
+    plan = plan_cycles(setup, [number])[number]
     padding = ArcPadding.for_plans([plan], config)
-    J = arc_jacobians(plan, eph=eph, eo=eo, catalog=catalog, config=config, padding=padding)
-    return plan, J, how
+    J = arc_jacobians(plan, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=config,
+                      padding=padding)
+    return plan, J
 
 
 def timed(f, repeats):
@@ -122,28 +119,32 @@ def main(argv=None):
     if not methods or any(m not in SWEEPS for m in methods):
         ap.error(f"--methods: give a comma-separated subset of {','.join(SWEEPS)}")
 
-    from lumiojax.ephemeris import Ephemeris
-    from lumiojax.frames import EarthOrientation
-    from lumiojax.stars import load_catalog
-    from lumiojax.study import OCCULTATION, ArcSensitivity, StudyConfig, sweep_arc
+    from lumiojax.study import (
+        OCCULTATION,
+        StudyConfig,
+        arc_noise,
+        arc_parameters,
+        arc_sensitivity,
+        prepare_study,
+        sweep_arc,
+    )
 
     load = [os.getloadavg()]
     config = StudyConfig()
+    ref, how = _reference()
     t = time.perf_counter()
-    eph = Ephemeris.default()
-    eo = EarthOrientation.build(eph.t_start, eph.t_stop)
-    catalog = load_catalog(config.vmax)
+    setup = prepare_study(config, reference=ref)
     t_setup = time.perf_counter() - t
 
     # -- base run ------------------------------------------------------------------------------
-    base_first, base_warm, (plan, J, how) = timed(
-        lambda: base_run(a.cycle, eph, eo, catalog, config), a.repeats)
+    base_first, base_warm, (plan, J) = timed(lambda: base_run(a.cycle, setup, config), a.repeats)
     n_occ = int(np.sum((J.kind == OCCULTATION) & J.mask))
     print(f"device {jax.devices()[0]}; cycle {a.cycle}: {(plan.t1 - plan.t0) / 86400:.2f} d, "
           f"{n_occ} occultations, H {J.H.shape[0]} x {J.H.shape[1]}, Phi {J.phi.shape}")
     print(f"reference: {how}; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
-    print(f"set-up (ephemeris, Earth orientation, catalogue; not in the base run) {t_setup:.1f} s")
-    print(f"base run (reference + plan + Jacobians): first call {base_first:.1f} s (with "
+    print(f"set-up (prepare_study: ephemeris, Earth orientation, catalogue; not in the base run) "
+          f"{t_setup:.1f} s")
+    print(f"base run (plan + Jacobians): first call {base_first:.1f} s (with "
           f"compile), warm {base_warm:.2f} s (best of {a.repeats})")
 
     # -- sweeps ----------------------------------------------------------------------------------
@@ -155,9 +156,12 @@ def main(argv=None):
     for key in methods:
         label, kw = SWEEPS[key]
         sl = q if key == "qr" else slice(None)
-        first, best, out = timed(lambda: sweep_arc(J, sig_t[sl], sig_s[sl], **kw), a.repeats)
+        first, best, out = timed(lambda: sweep_arc(J, sig_t[sl], sig_s[sl],
+                                                   parameters=arc_parameters(J, config),
+                                                   sigma_obs=arc_noise(J, config), **kw),
+                                 a.repeats)
         n = out.shape[0]
-        build, _, model = timed(lambda: ArcSensitivity(J, **kw), 0)
+        build, _, model = timed(lambda: arc_sensitivity(J, config, **kw), 0)
         scale = a.configs / n
         runs[label] = dict(configs=n, first_s=first, best_s=best, compile_s=first - best,
                            build_s=build, scaled_s=best * scale, out=out,
@@ -172,7 +176,7 @@ def main(argv=None):
 
     d_stride = rel("whitened6", "whitened")
     d_qr, d_sqrt, d_gram = (rel(k, "qr", q) for k in ("whitened", "sqrt", "gram"))
-    model = ArcSensitivity(J)
+    model = arc_sensitivity(J, config)
     cond = {}
     for x in ((config.occultation_sigma_s, config.shape_sigma_km), (0.01, 1e-4)):
         N = model.scaled_information(*x)

@@ -1,6 +1,6 @@
 r"""Shared pieces of the "beyond the paper" experiments: smooth row weights for gradient studies.
 
-The study's consider covariance (`lumiojax.study.ArcSensitivity`) accepts a weight
+The study's consider covariance (`lumiojax.estimation.ArcSensitivity`) accepts a weight
 $w_i\in(0, 1]$ per observation row (the row's sigma becomes $\sigma_i/\sqrt{w_i}$, i.e. its
 information is scaled by $w_i$). Two *discrete* choices of the paper become differentiable
 through such weights, on a Jacobian computed once with more rows than the nominal plan:
@@ -28,13 +28,15 @@ with $L \le L_p$ nest inside the planned pass (`check_lengths`).
 
 **Sun/Earth exclusion angle.** Plan with ``VisibilityRules(use_sun_earth=False)`` so that the
 events the hard rule removes still have rows; weight each occultation row by the smooth twin of
-the rule (as `visibility.event_visibility_smooth`, but with the angle traced):
+the rule, `visibility.smooth_exclusion_weight` (the angle a differentiable leaf, as in
+`visibility.SmoothThresholds`):
 
 $$ w_j(\epsilon) = \sigma\!\left(k\,\frac{\alpha_{\odot,j} - \epsilon}{1^\circ}\right)
                    \sigma\!\left(k\,\frac{\alpha_{\oplus,j} - \epsilon}{1^\circ}\right), $$
 
 $\alpha_{\odot}, \alpha_{\oplus}$ the apparent Sun and Earth angles from the boresight
-(`event_visibility` diagnostics, computed once per event by `event_angles`), $k$ the sharpness.
+(`event_visibility` diagnostics, kept for every event by `study.plan_arc`:
+``plan.events["sun_angle"]``, ``["earth_angle"]``), $k$ the sharpness.
 
 **Row order of `ArcJacobians`** (read from `study.arc_jacobians`): the real range rows of the
 schedule in schedule order, padded to `n_tracking`; then the Doppler rows likewise; then one row
@@ -60,14 +62,25 @@ import numpy as np
 from jaxtyping import Array, Float
 
 import lumiojax as lj
-from lumiojax.stars import star_direction
+from lumiojax.estimation.sensitivity import ArcSensitivity
+from lumiojax.lumio import BASELINE
 from lumiojax.stations import DEFAULT_PASSES, DOPPLER, LIGHT_TIME_MARGIN, RANGE
-from lumiojax.study import OCCULTATION, ArcJacobians, ArcPlan, ArcSensitivity, StudyConfig
-from lumiojax.visibility import VisibilityRules, event_visibility
+from lumiojax.study import (
+    OCCULTATION,
+    ArcJacobians,
+    ArcPlan,
+    StudyConfig,
+    StudySetup,
+    arc_parameters,
+    arc_sensitivity,
+    plan_arc,
+    prepare_study,
+)
+from lumiojax.visibility import VisibilityRules, smooth_exclusion_weight
 
-__all__ = ["QUICK_CONFIG", "NOMINAL_EXCLUSION_DEG", "Setup", "load_setup", "synthetic_arc_state",
-           "plan", "richest", "drop_unused_columns", "without_consider", "extend_passes",
-           "longest_nominal_passes", "event_angles", "exclusion_weight", "smooth_window",
+__all__ = ["QUICK_CONFIG", "NOMINAL_EXCLUSION_DEG", "load_setup", "synthetic_arc_state",
+           "plan", "richest", "unseen_consider", "without_consider", "extend_passes",
+           "longest_nominal_passes", "smooth_window",
            "PassWindows", "SmoothArc", "check_lengths", "hard_row_weight", "central_difference",
            "monotone_violation", "write_csv",
            "write_json", "default_out", "Timer"]
@@ -76,7 +89,7 @@ _DEG = math.pi / 180.0
 #: Smaller force model and a coarser mapping grid: for ``--quick`` runs and the tests.
 QUICK_CONFIG = StudyConfig(degree_earth=2, degree_moon=4, grid_step_s=1800.0)
 #: The paper's Sun/Earth exclusion angle [deg] (`VisibilityRules.exclusion_deg`).
-NOMINAL_EXCLUSION_DEG = 17.5
+NOMINAL_EXCLUSION_DEG = BASELINE.exclusion_deg
 #: Start of the synthetic 3-day arc of ``--quick`` and the tests (as `tests/test_study.py`).
 SYNTHETIC_T0_UTC = "2028-01-01T00:00:00"
 #: Floor of a row weight: the smallest weight `ArcSensitivity` sees (its own floor is 1e-300).
@@ -84,35 +97,16 @@ _W_FLOOR = 1e-200
 
 
 # -- Set-up (host) ---------------------------------------------------------------------------------
-@dataclasses.dataclass
-class Setup:
-    """Tables every experiment needs: `eph`, `eo`, `catalog` (V < 6), `reference` (or None for
-    the synthetic arc) and its `dynamics`."""
-
-    eph: object
-    eo: object
-    catalog: object
-    reference: object = None
-    dynamics: object = None
-
-
-def load_setup(real: bool = True) -> Setup:
-    """Ephemeris, Earth orientation, the V < 6 catalogue and (if `real`) the packaged reference."""
+def load_setup(config: StudyConfig = StudyConfig()) -> StudySetup:
+    """The study's own set-up (`study.prepare_study`: ephemeris and Earth orientation over the
+    packaged reference's span, the V < `config.vmax` catalogue, the reference and its dynamics),
+    shared with the command line and the benchmarks."""
     import warnings
 
-    from lumiojax.ephemeris import Ephemeris
-    from lumiojax.frames import EarthOrientation
-
-    eph = Ephemeris.default()
     with warnings.catch_warnings():
         # The reference extends past the IERS predictions; the study treats EOP as consider.
         warnings.simplefilter("ignore")
-        eo = EarthOrientation.build(eph.t_start, eph.t_stop)
-    cat = lj.load_catalog(6.0)
-    if not real:
-        return Setup(eph, eo, cat)
-    ref = lj.lumio.reference_trajectory(progress=False)
-    return Setup(eph, eo, cat, ref, ref.dynamics(eph))
+        return prepare_study(config)
 
 
 def synthetic_arc_state(eph, t0: float) -> np.ndarray:
@@ -126,12 +120,10 @@ def synthetic_arc_state(eph, t0: float) -> np.ndarray:
     return y0
 
 
-def plan(setup: Setup, cycle: int | None, *, config: StudyConfig = StudyConfig(),
+def plan(setup: StudySetup, cycle: int | None, *, config: StudyConfig = StudyConfig(),
          rules: VisibilityRules | None = None, passes=DEFAULT_PASSES, n_batches=None) -> ArcPlan:
     """`study.plan_arc` of science cycle `cycle` of the reference (its exact state at the cycle
     start), or of the synthetic 3-day arc when `cycle` is None (`synthetic_arc_state`)."""
-    from lumiojax.study import plan_arc
-
     # The smooth pass windows below relax the nearest-shift rule, so the experiments plan with it.
     config = dataclasses.replace(config, pass_placement="nearest")
     rules = VisibilityRules(vmax=config.vmax) if rules is None else rules
@@ -140,17 +132,13 @@ def plan(setup: Setup, cycle: int | None, *, config: StudyConfig = StudyConfig()
     if cycle is None:
         t0 = lj.time.tdb(SYNTHETIC_T0_UTC)
         return plan_arc(0, t0, t0 + 3 * 86400.0, synthetic_arc_state(setup.eph, t0), **kw)
-    if setup.reference is None:
-        raise ValueError("this Setup has no reference trajectory: load_setup(real=True)")
-    cycles = {c.number: c for c in setup.reference.cycles}
-    if cycle not in cycles:
-        raise ValueError(f"no science cycle {cycle}; the reference has {sorted(cycles)}")
-    c = cycles[cycle]
+    c = setup.cycle(cycle)
     y0 = setup.reference.exact_state(c.start, setup.dynamics)
     return plan_arc(c.number, c.start, c.end, y0, **kw)
 
 
-def richest(setup: Setup, among, progress: bool = True, **plan_kw) -> tuple[int, ArcPlan, dict]:
+def richest(setup: StudySetup, among, progress: bool = True,
+            **plan_kw) -> tuple[int, ArcPlan, dict]:
     """Plan each cycle of `among` (keywords as `plan`) and return the one with the most visible
     occultation events: ``(number, plan, {number: n_events})``."""
     from tqdm import tqdm
@@ -178,7 +166,7 @@ def arc_parser(name: str, description: str, among) -> argparse.ArgumentParser:
     return ap
 
 
-def choose_arc(setup: Setup, args, **plan_kw) -> tuple[int | None, ArcPlan, dict]:
+def choose_arc(setup: StudySetup, args, **plan_kw) -> tuple[int | None, ArcPlan, dict]:
     """The arc the command line asks for: the synthetic one (``args.quick``), ``args.cycle``,
     or the richest of ``args.among`` (comma-separated cycle numbers). Keywords as `plan`.
     Returns ``(cycle or None, plan, {cycle: n_events})``."""
@@ -252,97 +240,27 @@ def longest_nominal_passes(plan: ArcPlan, eo, nominal=DEFAULT_PASSES, cap_s: flo
     return tuple(out)
 
 
-def event_angles(plan: ArcPlan, eph, catalog) -> dict[str, np.ndarray]:
-    """Apparent Sun and Earth angles from the boresight [rad] of each event in `plan.events`.
-
-    The diagnostics of the hard rule `visibility.event_visibility` (aberrated directions), at the
-    event time on the plan's reference trajectory, as `study.plan_arc` evaluates them.
-
-    **Returns:**
-
-    ``{"sun_angle": (n,), "earth_angle": (n,)}`` [rad] (numpy).
-    """
-    ev = plan.events
-    n = int(ev["t"].size)
-    if n == 0:
-        return {"sun_angle": np.zeros(0), "earth_angle": np.zeros(0)}
-    stars = catalog.select(np.asarray(ev["star"], dtype=int))
-    traj = plan.trajectory
-
-    @jax.jit
-    def angles(ts, ra, dec, plx, pmr, pmd, v):
-        def one(t, ra, dec, plx, pmr, pmd, v):
-            e = eph.state("earth", t)
-            x = traj.state(t)
-            r_sc, v_sc = e[:3] + x[:3], e[3:] + x[3:]
-            u = star_direction(ra, dec, plx, pmr, pmd, t, r_sc)
-            g = event_visibility(r_sc, v_sc, eph.position("moon", t), eph.position("sun", t),
-                                 e[:3], u, v, VisibilityRules(use_sun_earth=False))
-            return g["sun_angle"], g["earth_angle"]
-
-        return jax.vmap(one)(ts, ra, dec, plx, pmr, pmd, v)
-
-    s, e = angles(jnp.asarray(ev["t"]), stars.ra, stars.dec, stars.parallax, stars.pm_ra,
-                  stars.pm_dec, stars.v)
-    return {"sun_angle": np.asarray(s), "earth_angle": np.asarray(e)}
+def unseen_consider(model: ArcSensitivity, J: ArcJacobians, config: StudyConfig) -> list[str]:
+    """The consider columns of `J` that `model` (an `ArcSensitivity` of it) leaves out because no
+    row of its scenario and no state partial sees them (a station that tracks no pass of the
+    arc, its media): they change no covariance, but would make the QR factor singular and its
+    derivative NaN."""
+    ps = arc_parameters(J, config).select(J.names, unknown="ignore")
+    kept = set(model.consider_idx)
+    return [J.names[int(i)] for i in ps.consider_idx if int(i) not in kept]
 
 
-def drop_unused_columns(J: ArcJacobians) -> tuple[ArcJacobians, list[str]]:
-    """`J` without the consider columns that no real row sees (e.g. a station that tracks no
-    pass of this arc, its media): ``(J', dropped names)``.
-
-    Such a column changes no covariance (its consider term is zero), but its zero column makes
-    the triangular factor of `batch_covariance`'s QR singular, and the QR's derivative rule then
-    returns NaN: `ArcSensitivity` gradients need the column gone. Solve-for columns are kept
-    (their a priori rows keep the factor regular).
-    """
-    ps = J.parameters.select(J.names, unknown="ignore")
-    consider = set(int(i) for i in ps.consider_idx)
-    zero = ~np.any(J.H[J.mask] != 0.0, axis=0)
-    keep = [i for i in range(len(J.names)) if not (i in consider and zero[i])]
-    dropped = [J.names[i] for i in range(len(J.names)) if i not in set(keep)]
-    return dataclasses.replace(J, H=J.H[:, keep], names=[J.names[i] for i in keep]), dropped
-
-
-def without_consider(J: ArcJacobians) -> ArcJacobians:
-    """`J` with every consider column removed: `ArcSensitivity` of it gives the *formal*
-    σ (the consider term is gone), which can only fall as any noise sigma falls."""
-    ps = J.parameters.select(J.names, unknown="ignore")
+def without_consider(J: ArcJacobians, config: StudyConfig) -> ArcJacobians:
+    """`J` with every consider column (under `config`'s parameter set) removed:
+    `ArcSensitivity` of it gives the *formal* σ (the consider term is gone), which can only fall
+    as any noise sigma falls."""
+    ps = arc_parameters(J, config).select(J.names, unknown="ignore")
     drop = set(int(i) for i in ps.consider_idx)
     keep = [i for i in range(len(J.names)) if i not in drop]
     return dataclasses.replace(J, H=J.H[:, keep], names=[J.names[i] for i in keep])
 
 
 # -- Weights (pure JAX) ---------------------------------------------------------------------------
-def exclusion_weight(
-    sun_angle: Float[Array, " n"],
-    earth_angle: Float[Array, " n"],
-    exclusion_deg: Float[Array, ""],
-    sharpness: float = 10.0,
-) -> Float[Array, " n"]:
-    r"""Smooth Sun/Earth exclusion weight of each event, $\sigma(k(\alpha_\odot-\epsilon)/1^\circ)
-    \,\sigma(k(\alpha_\oplus-\epsilon)/1^\circ)$ (see the module docstring).
-
-    **Arguments:**
-
-    - `sun_angle`, `earth_angle`: apparent angles from the boresight [rad] (`event_angles`).
-    - `exclusion_deg`: the exclusion angle $\epsilon$ [deg] (may be traced).
-    - `sharpness`: $k$ (> 0); the weight goes 0.27 → 0.73 over ±1/k degree.
-
-    **Returns:**
-
-    Weights in (0, 1) [dimensionless].
-    """
-    if not sharpness > 0:
-        raise ValueError(f"sharpness must be > 0, got {sharpness}; larger is closer to the hard "
-                         "rule")
-    excl = jnp.asarray(exclusion_deg, dtype=float) * _DEG
-    # In log space, so a far-excluded event gives a tiny positive weight, not an underflow to 0.
-    logw = (jax.nn.log_sigmoid(sharpness * (jnp.asarray(sun_angle) - excl) / _DEG)
-            + jax.nn.log_sigmoid(sharpness * (jnp.asarray(earth_angle) - excl) / _DEG))
-    return jnp.exp(logw)
-
-
 def smooth_window(
     t: Float[Array, " m"], start: Float[Array, " m"], end: Float[Array, " m"], tau: float
 ) -> Float[Array, " m"]:
@@ -498,8 +416,10 @@ class SmoothArc(eqx.Module):
     rows outside every pass and padding rows weigh 1 (padding is masked anyway).
 
     **Arguments (constructor):** `J` (planned with extended passes, and with
-    ``use_sun_earth=False`` if the exclusion is to act), `windows` (`PassWindows.build`),
-    `angles` (`event_angles` of the plan, or None: occultation rows weigh 1), `tau` [s] (window
+    ``use_sun_earth=False`` if the exclusion is to act), `config` (its parameter set and noise:
+    `study.arc_sensitivity`), `windows` (`PassWindows.build`), `angles` (the plan's
+    ``events`` dict, which holds ``"sun_angle"``/``"earth_angle"``, or None: occultation rows
+    weigh 1), `tau` [s] (window
     edge width, default 2 count intervals), `sharpness` $k$ (default 10).
 
     **Call:** ``(log_sigma_t, log_shape_km, lengths_s, exclusion_deg)`` → (3,) σ_R, σ_T, σ_N
@@ -520,14 +440,15 @@ class SmoothArc(eqx.Module):
     tau: float = eqx.field(static=True)
     sharpness: float = eqx.field(static=True)
 
-    def __init__(self, J: ArcJacobians, windows: PassWindows, angles: dict | None = None,
+    def __init__(self, J: ArcJacobians, config: StudyConfig, windows: PassWindows,
+                 angles: dict | None = None,
                  tau: float | None = None, sharpness: float = 10.0):
         tau = 2.0 * windows.count_time if tau is None else float(tau)
         if not (tau > 0 and math.isfinite(tau)):
             raise ValueError(f"tau (window edge width) must be positive [s], got {tau}")
         if not sharpness > 0:
             raise ValueError(f"sharpness must be > 0, got {sharpness}")
-        self.model = ArcSensitivity(J)
+        self.model = arc_sensitivity(J, config)
         self.pass_index = jnp.asarray(windows.pass_index)
         # Epochs relative to the first planned pass: keeps t/τ well scaled in float64.
         t_ref = float(windows.planned_start[0])
@@ -542,7 +463,7 @@ class SmoothArc(eqx.Module):
                       "earth_angle": np.full(occ.size, np.pi)}
         if angles["sun_angle"].size != occ.size:
             raise ValueError(f"angles for {angles['sun_angle'].size} events, J has {occ.size} "
-                             "occultation rows: pass event_angles of the same plan")
+                             "occultation rows: pass the events of the same plan")
         # Real occultation rows are the first n_ev of the occultation block, in event order.
         if occ.size and not np.array_equal(occ, occ[0] + np.arange(occ.size)):
             raise AssertionError("real occultation rows are not contiguous")
@@ -562,7 +483,7 @@ class SmoothArc(eqx.Module):
         w = jnp.where(self.pass_index >= 0, smooth_window(self.t, start[p], end[p], self.tau), 1.0)
         if self.occ_rows.size:
             w = w.at[self.occ_rows].set(
-                exclusion_weight(self.sun, self.earth, exclusion_deg, self.sharpness))
+                smooth_exclusion_weight(self.sun, self.earth, exclusion_deg, self.sharpness))
         return jnp.maximum(w, _W_FLOOR)
 
     def __call__(self, log_sigma_t, log_shape_km, lengths_s, exclusion_deg) -> Float[Array, "3"]:

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lumiojax.stations import DEFAULT_PASSES
-from lumiojax.study import OCCULTATION, ArcSensitivity, StudyConfig, arc_jacobians
+from lumiojax.study import OCCULTATION, StudyConfig, arc_jacobians, arc_sensitivity
 from lumiojax.visibility import VisibilityRules
 
 import _common as C
@@ -62,7 +62,7 @@ T_ALL = time.perf_counter()
 # remove have rows (their weight comes from the smooth rule below).
 
 # %%
-setup = C.load_setup(real=not args.quick)
+setup = C.load_setup(config)
 relaxed_rules = VisibilityRules(vmax=config.vmax, use_sun_earth=False)
 planned = C.extend_passes(DEFAULT_PASSES, factor=args.extend)
 with C.Timer(timings, "plan_s"):
@@ -72,13 +72,14 @@ print(f"arc: {'synthetic 3-day' if cycle is None else f'science cycle {cycle}'};
       f"(Sun/Earth rule off) per candidate cycle: {counts}")
 print(plan.schedule.table())
 with C.Timer(timings, "jacobians_s"):
-    J, dropped = C.drop_unused_columns(
-        arc_jacobians(plan, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=config))
+    J = arc_jacobians(plan, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=config)
 windows = C.PassWindows.build(plan, J, DEFAULT_PASSES)
-angles = C.event_angles(plan, setup.eph, setup.catalog)
-model = C.SmoothArc(J, windows, angles, tau=args.tau, sharpness=args.sharpness)
-margin = np.degrees(np.minimum(angles["sun_angle"], angles["earth_angle"])) - 17.5
-print(f"H {J.H.shape}; dropped unused consider columns: {dropped}")
+angles = plan.events  # the camera rules' Sun/Earth angles of every event (study.plan_arc)
+model = C.SmoothArc(J, config, windows, angles, tau=args.tau, sharpness=args.sharpness)
+margin = (np.degrees(np.minimum(angles["sun_angle"], angles["earth_angle"]))
+          - C.NOMINAL_EXCLUSION_DEG)
+dropped = C.unseen_consider(model.model, J, config)
+print(f"H {J.H.shape}; consider columns no row sees (left out): {dropped}")
 print(f"{margin.size} events; Sun/Earth margin to 17.5 deg: {np.sum(margin < 0)} excluded by the "
       f"hard rule, {np.sum(np.abs(margin) < 1.0)} within ±1 deg")
 
@@ -180,7 +181,8 @@ C.write_csv(args.out / "exclusion_scan.csv", scan, list(scan[0]))
 with C.Timer(timings, "hard_rule_s"):
     plan_h = C.plan(setup, cycle, config=config, passes=DEFAULT_PASSES)
     J_h = arc_jacobians(plan_h, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=config)
-    s_hard = np.asarray(ArcSensitivity(J_h)(config.occultation_sigma_s, config.shape_sigma_km))
+    s_hard = np.asarray(arc_sensitivity(J_h, config)(config.occultation_sigma_s,
+                                                     config.shape_sigma_km))
 w_hard = C.hard_row_weight(windows, x0[2:5])
 w_hard[occ] = np.where(margin >= 0, 1.0, 1e-200)
 s_hard_w = np.asarray(hard_jit(model.model, jnp.asarray(w_hard)))

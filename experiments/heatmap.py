@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from tqdm import tqdm
 
-from lumiojax.study import OCCULTATION, ArcSensitivity, StudyConfig, arc_jacobians, sweep_arc
+from lumiojax.study import OCCULTATION, StudyConfig, arc_jacobians, arc_sensitivity, sweep_arc
 
 import _common as C
 
@@ -57,7 +57,7 @@ args.out.mkdir(parents=True, exist_ok=True)
 timings: dict = {}
 config = C.QUICK_CONFIG if args.quick else StudyConfig()
 T_ALL = time.perf_counter()
-setup = C.load_setup(real=not args.quick)
+setup = C.load_setup(config)
 with C.Timer(timings, "plan_s"):
     cycle, plan, counts = C.choose_arc(setup, args, config=config)
 arc = "synthetic 3-day arc" if cycle is None else f"science cycle {cycle}"
@@ -76,11 +76,11 @@ shape = np.geomspace(0.001, 3.0, args.n)  # [km]
 TT, SS = np.meshgrid(noise, shape, indexing="ij")
 with C.Timer(timings, "sweep_s"):
     # The model (the radiometric rows reduced once) is built once for every sweep below.
-    model = ArcSensitivity(J)
+    model = arc_sensitivity(J, config)
     sig = sweep_chunked(model, TT.ravel(), SS.ravel(), args.chunk).reshape(args.n, args.n, 3)
 paper = sweep_arc(model, np.array([p[0] for p in PAPER_POINTS]),
                   np.array([p[1] for p in PAPER_POINTS]))
-rad = np.asarray(ArcSensitivity(J, "radiometric")(1.0, 0.1))  # no occultation rows
+rad = np.asarray(arc_sensitivity(J, config, "radiometric")(1.0, 0.1))  # no occultation rows
 viol = {c: C.monotone_violation(sig[:, :, k]) for k, c in enumerate("RTN")}
 mono = all(max(v) <= 1e-12 for v in viol.values())
 # the paper's range: noise >= 0.1 s, shape sigma >= 10 m
@@ -88,7 +88,8 @@ i0, j0 = int(np.searchsorted(noise, 0.1 - 1e-12)), int(np.searchsorted(shape, 0.
 viol_paper = {c: C.monotone_violation(sig[i0:, j0:, k]) for k, c in enumerate("RTN")}
 mono_paper = all(max(v) <= 1e-12 for v in viol_paper.values())
 with C.Timer(timings, "formal_sweep_s"):
-    formal = sweep_chunked(C.without_consider(J), TT.ravel(), SS.ravel(),
+    formal = sweep_chunked(arc_sensitivity(C.without_consider(J, config), config), TT.ravel(),
+                           SS.ravel(),
                            args.chunk).reshape(args.n, args.n, 3)
 viol_formal = {c: C.monotone_violation(formal[:, :, k]) for k, c in enumerate("RTN")}
 mono_formal = all(max(v) <= 1e-12 for v in viol_formal.values())

@@ -30,7 +30,7 @@ import numpy as np
 import optimistix as optx
 
 from lumiojax.stations import COUNT_TIME, DEFAULT_PASSES
-from lumiojax.study import ArcSensitivity, StudyConfig, arc_jacobians
+from lumiojax.study import StudyConfig, arc_jacobians, arc_sensitivity
 
 import _common as C
 
@@ -69,7 +69,7 @@ T_ALL = time.perf_counter()
 nominal = np.array([p[1] for p in DEFAULT_PASSES])
 total = float(nominal.sum())
 cap = args.planned_hours * 3600.0 if args.planned_hours else total
-setup = C.load_setup(real=not args.quick)
+setup = C.load_setup(config)
 with C.Timer(timings, "plan_s"):
     cycle, plan_nom, counts = C.choose_arc(setup, args, config=config)
     # Candidate passes: each as long as it stays at its nominal place (≤ the total), so every
@@ -80,10 +80,10 @@ arc = "synthetic 3-day arc" if cycle is None else f"science cycle {cycle}"
 print(f"{arc}; visible events per candidate cycle: {counts}")
 print("candidate passes:\n" + plan.schedule.table())
 with C.Timer(timings, "jacobians_s"):
-    J, dropped = C.drop_unused_columns(
-        arc_jacobians(plan, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=config))
+    J = arc_jacobians(plan, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=config)
 windows = C.PassWindows.build(plan, J, DEFAULT_PASSES)
-model = C.SmoothArc(J, windows, None, tau=args.tau)  # hard Sun/Earth rule: events as planned
+model = C.SmoothArc(J, config, windows, None, tau=args.tau)  # hard Sun/Earth rule: as planned
+dropped = C.unseen_consider(model.model, J, config)
 
 
 def sigmas(lengths, m=model):
@@ -144,8 +144,8 @@ with C.Timer(timings, "hard_rule_s"):
         p = plan_nom if name == "nominal" else C.plan(setup, cycle, config=config, passes=passes)
         Jh = arc_jacobians(p, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=config)
         hard[name] = dict(
-            sigma=np.asarray(ArcSensitivity(Jh)(config.occultation_sigma_s,
-                                                config.shape_sigma_km)) * 1e3,
+            sigma=np.asarray(arc_sensitivity(Jh, config)(config.occultation_sigma_s,
+                                                         config.shape_sigma_km)) * 1e3,
             passes=[dict(label=r.label, station=r.station, status=r.status,
                          hours=(r.end - r.start) / 3600.0) for r in p.schedule.passes])
 s_round_smooth = np.asarray(fs(jnp.asarray(L_round, dtype=float), model)) * 1e3

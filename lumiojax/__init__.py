@@ -1,23 +1,17 @@
 """lumiojax: differentiable, vectorised orbit determination with stellar occultations, in JAX.
 
-Importing lumiojax turns on float64 in JAX (``jax_enable_x64``) before anything else: orbit
-determination at the metre level over 10^5 km cannot be done in float32. This is a deliberate
-difference from most libraries, which leave global configuration alone.
+Importing lumiojax changes three process-wide settings, each justified by a measurement; the
+README's section "What `import lumiojax` changes in your process" is the one statement of what,
+why and how to opt out:
 
-It also sets ``OPENBLAS_NUM_THREADS=1`` unless the environment already sets it (and only
-takes effect if numpy/scipy have not loaded OpenBLAS yet): jaxlib's CPU LAPACK (QR, Cholesky,
-triangular solves of the covariance analysis) runs on OpenBLAS, whose threads fight XLA's own
-for the cores; on the 2-core development host a 340 x 147 QR took 2.4x longer idle and up to
-400x longer with a JAX job beside it (`benchmarks/README.md`).
+- ``jax_enable_x64``: float64 everywhere (metre-level orbit determination over 10^5 km);
+- ``XLA_FLAGS``: XLA:CPU's ``xla_cpu_small_while_loop_byte_threshold`` raised, so a diffrax
+  solve compiles into one kernel (`lumiojax._xla_flags`; opt out: ``LUMIOJAX_KEEP_XLA_FLAGS``);
+- ``OPENBLAS_NUM_THREADS=1`` unless already set (OpenBLAS threads fight XLA's for the cores).
 
-And it raises XLA:CPU's ``xla_cpu_small_while_loop_byte_threshold`` in ``XLA_FLAGS`` (unless
-``XLA_FLAGS`` sets it or ``LUMIOJAX_KEEP_XLA_FLAGS`` is set), so that a diffrax solve compiles
-into one kernel instead of dispatching every fused kernel of every Runge-Kutta stage: the
-15-day EML2 arc with its state transition matrix runs ~7x faster on CPU, with the same numbers
-(`lumiojax._xla_flags`). XLA reads ``XLA_FLAGS`` once, so import lumiojax before the first JAX
-computation (it warns otherwise).
-
-Internal units are stated once, in `lumiojax.constants`: km, s (TDB seconds past J2000), kg, rad.
+XLA reads ``XLA_FLAGS`` once, so import lumiojax before the first JAX computation (it warns
+otherwise). Internal units are stated once, in `lumiojax.constants`: km, s (TDB seconds past
+J2000), kg, rad.
 """
 
 import os as _os
@@ -52,6 +46,7 @@ def __getattr__(name):
         "Trajectory": ("propagation", "Trajectory"),
         "propagate_states": ("propagation", "propagate_states"),
         "state_jacobian": ("propagation", "state_jacobian"),
+        "SolverOptions": ("propagation", "SolverOptions"),
         "stars": ("stars", None),
         "Catalog": ("stars", "Catalog"),
         "load_catalog": ("stars", "load_catalog"),

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time as _time
+from datetime import UTC
 from pathlib import Path
 
 __all__ = ["main"]
@@ -100,6 +102,34 @@ def _reference_hz(text: str) -> float:
     return mhz * 1e6
 
 
+def _positive(unit: str, zero: bool = False):
+    """An argparse type: a finite number > 0 (>= 0 with `zero`) in `unit`."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (math.isfinite(v) and (v >= 0 if zero else v > 0)):
+            need = "zero or positive" if zero else "positive"
+            raise argparse.ArgumentTypeError(f"must be a {need}, finite number [{unit}], got "
+                                             f"{text}")
+        return v
+
+    return parse
+
+
+def _cycle_number(text: str) -> int:
+    """An argparse type: a science cycle number (an integer >= 1)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a cycle number (an integer)") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"cycle numbers start at 1, got {v}")
+    return v
+
+
 def _doppler_sigma_km_s(args) -> float:
     """The Doppler sigma [km/s of one-way-equivalent range rate] from --doppler-sigma [mm/s] or
     --doppler-sigma-hz (two-way X-band: Δf = 2 f_down ρ̇ / c)."""
@@ -110,14 +140,86 @@ def _doppler_sigma_km_s(args) -> float:
     return args.doppler_sigma * 1e-6
 
 
+class UsageError(Exception):
+    """A bad command-line input: `main` prints it argparse-style and exits with code 2."""
+
+
+#: The files `lumiojax study` writes (what ``--force`` clears, and nothing else).
+STUDY_FILES = ("cycles.csv", "cycles.md", "consider_budget.csv", "consider_crossings.csv",
+               "media_variants.csv", "sensitivity_noise.csv", "sensitivity_shape.csv",
+               "sensitivity_variants.csv", "trajectory_fit.csv", "comparison.md", "summary.json")
+_STUDY_PATTERNS = ("sigma_rtn_*.png", ".*.part")
+
+
+def _own_files(out: Path) -> list[Path]:
+    found = [out / n for n in STUDY_FILES if (out / n).is_file()]
+    for pattern in _STUDY_PATTERNS:
+        found += sorted(f for f in out.glob(pattern) if f.is_file())
+    return found
+
+
+def _prepare_out(out: Path, force: bool) -> None:
+    """Refuse an output folder that holds anything unless `force` (which removes this tool's own
+    files only), and check that it can be written, before any expensive work."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: is a file, not a folder; give a folder path")
+    if out.is_dir():
+        entries = sorted(e.name for e in out.iterdir())
+        if entries and not force:
+            shown = ", ".join(entries[:6]) + (" ..." if len(entries) > 6 else "")
+            raise UsageError(f"--out {out}: the folder is not empty ({shown}); give a new "
+                             "folder, or --force to replace this tool's own files there")
+        if force:
+            others = sorted(set(entries) - {f.name for f in _own_files(out)})
+            if others:
+                raise UsageError(f"--out {out}: --force clears only lumiojax's own files, and "
+                                 f"the folder also holds {', '.join(others[:6])}; give a new "
+                                 "folder")
+            for f in _own_files(out):
+                f.unlink()
+    parent = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    if not parent.is_dir():
+        raise UsageError(f"--out {out}: cannot write there ({parent} is not a folder); give a "
+                         "folder you can write to")
+    # Try it: create the folder and a probe file (permissions alone do not tell, e.g. as root
+    # on a read-only file system).
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".lumiojax_write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        raise UsageError(f"--out {out}: cannot write there ({e.strerror or e}); give a folder "
+                         "you can write to") from None
+
+
+def _mark_incomplete(out: Path, reason: str) -> None:
+    """An interrupted run's marker: ``summary.json`` with ``"complete": false`` (a finished run
+    writes its own, last, with ``"complete": true``)."""
+    if out.is_dir() and not (out / "summary.json").exists():
+        from datetime import datetime
+
+        (out / "summary.json").write_text(json.dumps(
+            {"complete": False, "reason": reason,
+             "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+             "files": sorted(f.name for f in out.iterdir())}, indent=1))
+
+
 def _study(args) -> int:
     from .study import StudyConfig, run_study
 
-    cfg = StudyConfig(occultation_sigma_s=args.occultation_sigma, shape_model=args.shape_model,
-                      shape_sigma_km=args.shape_sigma / 1e3, star_sigma=args.star_sigma,
-                      doppler_sigma_km_s=_doppler_sigma_km_s(args),
-                      iono_reference_hz=args.iono_reference, doppler_media=args.doppler_media,
-                      pass_placement=args.pass_placement, pass_max_shift_h=args.pass_max_shift)
+    try:
+        cfg = StudyConfig(occultation_sigma_s=args.occultation_sigma,
+                          shape_model=args.shape_model, shape_sigma_km=args.shape_sigma / 1e3,
+                          star_sigma=args.star_sigma, doppler_sigma_km_s=_doppler_sigma_km_s(args),
+                          iono_reference_hz=args.iono_reference, doppler_media=args.doppler_media,
+                          pass_placement=args.pass_placement,
+                          pass_max_shift_h=args.pass_max_shift)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     reference = None
     if args.trajectory is not None:
         from .trajectory.external import ExternalReference, read_trajectory
@@ -137,8 +239,27 @@ def _study(args) -> int:
         print(f"trajectory {table.source}: {len(table)} states, {len(reference.cycles)} science "
               f"cycles in {reference.metadata['period_utc'][0]} .. "
               f"{reference.metadata['period_utc'][1]}")
-    s = run_study(args.out, full=args.full, cycles=args.cycles, config=cfg,
-                  progress=args.progress, reference=reference)
+    if reference is None:
+        from .lumio import reference_trajectory
+
+        reference = reference_trajectory(progress=args.progress)
+    if args.cycles is not None:
+        from .study.run import check_cycles
+
+        try:
+            check_cycles(args.cycles, [c.number for c in reference.cycles])
+        except ValueError as e:
+            raise UsageError(f"--cycles: {e}") from None
+    out = Path(args.out)
+    _prepare_out(out, args.force)
+    try:
+        s = run_study(out, full=args.full, cycles=args.cycles, config=cfg,
+                      progress=args.progress, reference=reference)
+    except KeyboardInterrupt:
+        _mark_incomplete(out, "interrupted by the user (Ctrl-C)")
+        print(f"\ninterrupted: the partial results in {out} are marked incomplete "
+              "(summary.json: \"complete\": false)", file=sys.stderr)
+        return 130
     a, paper = s["average"], s["paper_average_ratios"]
     print(f"science cycles: {len(s['science_cycles'])}; analysed: {s['cycles_analysed']}")
     print(f"{'cycle':>6} {'occ':>5} {'R rad':>8} {'R occ':>8} {'T rad':>8} {'T occ':>8} "
@@ -157,11 +278,16 @@ def _study(args) -> int:
 
 def main(argv=None) -> int:
     """Entry point of the ``lumiojax`` command."""
+    from .lumio import BASELINE  # the paper's numbers (standard library only: a light import)
+
     parser = argparse.ArgumentParser(
         prog="lumiojax",
         description="Differentiable orbit determination with stellar occultations for LUMIO "
         "(Earth-Moon L2), reproducing AAS 25-744.",
     )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"lumiojax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser("summary", help="print the ephemeris, frames and halo summary of the "
                        "LUMIO period (and write summary.json)")
@@ -176,30 +302,35 @@ def main(argv=None) -> int:
         description="Runs the covariance analysis of AAS 25-744 on lumiojax's LUMIO reference "
         "orbit (shipped with the package: 22 science cycles, 2027-09 .. 2029-03). Every cycle "
         "is planned (tracking passes, occultations of V < 6 stars); the quick default then "
-        "analyses three (richest, poorest and median in occultations, ~2.5 min on 2 cores), "
-        "--full all 22 (~5 min). Results go to --out: cycles.csv/.md (the paper's per-cycle "
+        "analyses three (richest, poorest and median in occultations, ~3 min on 2 cores), "
+        "--full all 22 (~9 min). Results go to --out: cycles.csv/.md (the paper's per-cycle "
         "table), sensitivity_noise/shape.csv (Tables 4 and 5), sensitivity_variants.csv (both "
         "Moon-shape models x both star sigmas), comparison.md (side by side with the paper), "
         "summary.json (every number, configuration, provenance) and PNG figures.",
     )
     q.add_argument("--full", action="store_true", help="analyse every science cycle")
-    q.add_argument("--cycles", type=int, nargs="+", help="analyse these cycle numbers")
-    q.add_argument("--out", default="results/study", help="output folder (default: %(default)s)")
-    q.add_argument("--occultation-sigma", type=float, default=1.0,
-                   help="occultation timing noise [s] (paper: 1)")
+    q.add_argument("--cycles", type=_cycle_number, nargs="+", help="analyse these cycle numbers")
+    q.add_argument("--out", default="results/study", help="output folder, new or empty "
+                   "(default: %(default)s)")
+    q.add_argument("--force", action="store_true", help="write into a folder that holds an "
+                   "earlier study, replacing its files (lumiojax's own files only)")
+    q.add_argument("--occultation-sigma", type=_positive("s"),
+                   default=BASELINE.occultation_sigma_s,
+                   help="occultation timing noise [s] (paper: %(default)s)")
     q.add_argument("--shape-model", choices=("limb", "radius"), default="limb",
                    help="Moon-shape error: independent limb height per event (default) or one "
                    "solve-for radius per arc (the paper's Table 3)")
-    q.add_argument("--shape-sigma", type=float, default=100.0,
-                   help="Moon-shape sigma [m] (paper: 100)")
+    q.add_argument("--shape-sigma", type=_positive("m"), default=BASELINE.sigma_moon_radius_m,
+                   help="Moon-shape sigma [m] (paper: %(default)s)")
     q.add_argument("--star-sigma", choices=("hipparcos", "paper"), default="hipparcos",
                    help="star-direction consider sigmas: Hipparcos' own (default) or the "
                    "paper's 8.54e-4 deg")
     dop = q.add_mutually_exclusive_group()
-    dop.add_argument("--doppler-sigma", type=float, default=0.1,
+    dop.add_argument("--doppler-sigma", type=_positive("mm/s"),
+                     default=BASELINE.doppler_sigma_mm_s,
                      help="Doppler noise [mm/s] of the one-way-equivalent range rate at 60 s "
                      "(default %(default)s; the paper's 2.8e-3 Hz is 0.05)")
-    dop.add_argument("--doppler-sigma-hz", type=float, default=None,
+    dop.add_argument("--doppler-sigma-hz", type=_positive("Hz"), default=None,
                      help="Doppler noise as an X-band two-way frequency [Hz] (2.8e-3 is the "
                      "paper's), converted by Δf = 2 f ρ̇/c")
     q.add_argument("--iono-reference", type=_reference_hz, default="S",
@@ -214,7 +345,7 @@ def main(argv=None) -> int:
                    help="where each tracking pass goes within the allowed shift: highest minimum "
                    "elevation (default), centred on culmination, or the nearest fully visible "
                    "window (the earlier rule)")
-    q.add_argument("--pass-max-shift", type=float, default=12.0,
+    q.add_argument("--pass-max-shift", type=_positive("h", zero=True), default=12.0,
                    help="largest shift of a pass from its nominal window [h] (default 12)")
     t = q.add_argument_group("trajectory file", "run the study on a trajectory read from a "
                              "file instead of lumiojax's LUMIO reference: per science cycle the "
@@ -248,7 +379,13 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     start = _time.perf_counter()
-    rc = args.func(args)
+    try:
+        rc = args.func(args)
+    except UsageError as e:
+        parser.exit(2, f"{parser.prog} {args.command}: error: {e}\n")
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
     print(f"done in {_time.perf_counter() - start:.1f} s")
     return rc
 

@@ -43,9 +43,10 @@ from .ephemeris import Ephemeris
 from .forces import point_mass as pm
 from .forces.harmonics import spherical_harmonics_acceleration
 from .forces.srp import LUMIO_SPACECRAFT, SpacecraftSurfaces, srp_acceleration
-from .forces.stochastic import batch_edges, stochastic_acceleration
+from .forces.stochastic import BATCH_LENGTH, batch_edges, stochastic_acceleration
 from .frames import EarthOrientation, gcrs_to_itrs, moon_pa_rotation
 from .gravity import GravityField
+from .lumio import BASELINE
 
 __all__ = ["Dynamics", "PLANETS"]
 
@@ -162,11 +163,11 @@ class Dynamics(eqx.Module):
         *,
         t0: float | None = None,
         t1: float | None = None,
-        degree_earth: int = 20,
-        degree_moon: int = 20,
+        degree_earth: int = BASELINE.degree_earth,
+        degree_moon: int = BASELINE.degree_moon,
         srp: bool = True,
         spacecraft: SpacecraftSurfaces = LUMIO_SPACECRAFT,
-        batch_length: float = 8 * 3600.0,
+        batch_length: float = BATCH_LENGTH,
         n_batches: int | None = None,
         earth_orientation: EarthOrientation | None = None,
         relativity: bool = True,

@@ -29,7 +29,7 @@ import numpy as np
 from jaxtyping import Array, Float
 from numpy.polynomial import chebyshev as npcheb
 
-from . import _checks
+from . import checks
 from ._types import TDB, State6, Vec3
 from .constants import DAY, JD_J2000
 from .time import tdb, utc_iso
@@ -444,7 +444,7 @@ class Ephemeris(eqx.Module):
                 f"the epoch must be a scalar (got shape {t.shape}); use jax.vmap over epochs"
             )
         bad = (t < self.t_start) | (t > self.t_stop) | ~jnp.isfinite(t)
-        return _checks.error_if(t, bad, self._window_message)
+        return checks.error_if(t, bad, self._window_message)
 
     # -- public evaluation -------------------------------------------------------------------
 

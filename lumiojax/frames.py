@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _checks
+from . import checks
 from ._types import TDB, Array, Float, Mat3, Vec3
 from .constants import DAY, JD_J2000
 
@@ -453,7 +453,7 @@ class EarthOrientation(eqx.Module):
         A (6,) array: X, Y, s, xp, yp [rad] and UT1 − TDB [s].
         """
         t = jnp.asarray(t, dtype=float)
-        t = _checks.error_if(
+        t = checks.error_if(
             t,
             (t < self.t_start) | (t > self.t_stop),
             f"epoch outside the EarthOrientation span [{self.t_start:.1f}, {self.t_stop:.1f}] "

@@ -27,6 +27,7 @@ The packaged fields (provenance and checksums in ``lumiojax/data/PROVENANCE.md``
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from importlib import resources
@@ -210,6 +211,14 @@ class GravityField(eqx.Module):
         C[0, 0] = 1.0
         d = int(degree)
         return cls(gm, radius, C[: d + 1, : d + 1], S[: d + 1, : d + 1], d, model, frame, tide)
+
+    @staticmethod
+    def max_degree(name: str) -> int:
+        """The highest degree a packaged field (`PACKAGED_FIELDS`) holds, read from its file
+        (cached)."""
+        if name not in PACKAGED_FIELDS:
+            raise ValueError(f"unknown packaged field {name!r}; known: {sorted(PACKAGED_FIELDS)}")
+        return _packaged_max_degree(name)
 
     @classmethod
     def moon(cls, degree: int = 20, model: str = "GL0660B") -> GravityField:
@@ -426,3 +435,8 @@ def _parse_icgem(lines: list[str], path: str):
         _store(coeffs, key, vals, path, i + 1, ln, nmax, nmax)
     _check_complete(coeffs, nmax, nmax, path)
     return gm, radius, nmax, coeffs, meta
+
+
+@functools.cache
+def _packaged_max_degree(name: str) -> int:
+    return int(GravityField.load(name).degree)

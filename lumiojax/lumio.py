@@ -1,8 +1,15 @@
-"""The LUMIO baseline scenario of AAS 25-744: every number of the paper's set-up, with units and
-sources.
+"""The LUMIO baseline scenario of AAS 25-744: every number of the paper's set-up, once, with units
+and sources.
 
-Values are stated in the units the paper uses and converted to internal units (km, s, kg, rad; see
-`lumiojax.constants`) by the properties below, so a reader can check each against the paper.
+`Scenario` states each value in the units the paper uses, with the line of the paper (or of the
+source that fills a gap) beside it; its properties convert to internal units (km, s, kg, rad; see
+`lumiojax.constants`), so a reader can check each against the paper. `BASELINE` is the paper's
+baseline; every default elsewhere reads it: `Dynamics.lumio` (field degrees, batch length),
+`estimation.lumio_table3` (Table 3), `measurements.noise_sigmas`/`default_params` (noise and
+media sigmas), `visibility.VisibilityRules` (camera rules, magnitude cut), `stations`
+(tracking passes, count time), `study.StudyConfig` and the command line, the experiments and the
+benchmarks. Settings that are lumiojax's own choices (the mapping grid, integration tolerances)
+are marked as such.
 `reference_trajectory()` gives the generated LUMIO quasi-halo and its science cycles (cached).
 `published_results()` gives the paper's tables for comparison.
 """
@@ -14,17 +21,17 @@ import json
 import math
 from importlib import resources
 
-__all__ = ["LumioScenario", "BASELINE", "published_results", "reference_trajectory"]
+__all__ = ["Scenario", "BASELINE", "published_results", "reference_trajectory"]
 
 _DEG = math.pi / 180.0
 
 
 @dataclasses.dataclass(frozen=True)
-class LumioScenario:
-    """The paper's baseline (AAS 25-744 §Simulation procedure, Tables 2 and 3).
+class Scenario:
+    """The paper's baseline (AAS 25-744 §Simulation procedure, Tables 2 and 3), every number once.
 
-    Fields carry the paper's units in their names; use them through the helpers of the modules that
-    need them (`forces.srp.lumio_spacecraft`, `estimation`, `stations`, `visibility`).
+    Fields carry the paper's units in their names and the source beside them; the properties
+    give internal units. Build a variant with `dataclasses.replace(BASELINE, ...)`.
     """
 
     # -- Period (§Dynamical model: "September 2027 and February 2029") -------------------------
@@ -40,12 +47,17 @@ class LumioScenario:
     panel_reflectivity: float = 0.115
     panel_diffusivity: float = 0.25
 
+    # -- Dynamics (§Dynamical model: "spherical harmonics up to the degree and order 20") ------
+    degree_earth: int = 20
+    degree_moon: int = 20
+
     # -- Radiometric tracking (§Measurement model) ----------------------------------------------
     stations: tuple[str, ...] = ("CEBREROS", "MALARGUE", "NEW_NORCIA", "KOUROU")
     pass_hours: tuple[float, float, float] = (3.0, 2.0, 3.0)  # start / middle / end of a cycle
     count_time_s: float = 60.0
     range_sigma_m: float = 15.0
-    doppler_sigma_mm_s: float = 0.1  # "corresponding to a frequency variation of 2.8e-3 Hz"
+    doppler_sigma_mm_s: float = 0.1  # at 60 s count time
+    doppler_sigma_hz: float = 2.8e-3  # "corresponding to a frequency variation of 2.8e-3 Hz"
     elevation_mask_deg: float = 10.0  # not stated in the paper; the ESTRACK usual minimum
 
     # -- Occultations (§Measurement model) -------------------------------------------------------
@@ -72,6 +84,11 @@ class LumioScenario:
     sigma_pole_rad: float = 15e-9
     sigma_ut1_s: float = 25e-5
 
+    # -- lumiojax's own choices (not in the paper) ----------------------------------------------
+    grid_step_s: float = 600.0  # mapping grid of σ_RTN(t): 10 min
+    rtol: float = 1e-12  # integration tolerances of the reference and its variational equations
+    atol: float = 1e-12
+
     @property
     def sigma_star_rad(self) -> float:
         """The paper's star-position sigma per axis [rad] (8.54e-4° = 3.07″)."""
@@ -79,11 +96,53 @@ class LumioScenario:
 
     @property
     def sigma_moon_radius_km(self) -> float:
+        """Table 3's Moon-shape (radius) sigma [km]."""
         return self.sigma_moon_radius_m * 1e-3
+
+    @property
+    def range_sigma_km(self) -> float:
+        """Two-way range noise [km]."""
+        return self.range_sigma_m * 1e-3
+
+    @property
+    def doppler_sigma_km_s(self) -> float:
+        """Doppler noise as a one-way-equivalent range rate [km/s]."""
+        return self.doppler_sigma_mm_s * 1e-6
+
+    @property
+    def batch_length_s(self) -> float:
+        """Length of a stochastic-acceleration batch [s]."""
+        return self.stochastic_batch_h * 3600.0
+
+    @property
+    def pass_lengths_s(self) -> tuple[float, float, float]:
+        """Tracking pass lengths [s] at the start, middle and end of a cycle."""
+        return tuple(h * 3600.0 for h in self.pass_hours)
+
+    def table3(self) -> dict[str, float]:
+        """Table 3's a priori and consider sigmas in internal units (km, km/s, km/s², km³/s²,
+        rad, s; the star sigma in degrees as the paper states it)."""
+        return {
+            "position_km": self.sigma_position_km,  # "Widely open"
+            "velocity_km_s": self.sigma_velocity_km_s,
+            "stochastic_km_s2": self.sigma_stochastic_km_s2,  # body axes, per batch
+            "srp_scale": self.sigma_srp_scale,  # "100% of the acceleration"
+            "moon_radius_km": self.sigma_moon_radius_km,  # Fok et al. 2011
+            "gm_moon_km3_s2": self.sigma_gm_moon_km3_s2,
+            "gm_earth_km3_s2": self.sigma_gm_earth_km3_s2,
+            "star_deg": self.sigma_star_deg,  # "From UCACT-PI", per RA/Dec axis
+            "station_km": self.sigma_station_m * 1e-3,  # per axis
+            "trop_wet_km": self.sigma_trop_wet_m * 1e-3,
+            "trop_dry_km": self.sigma_trop_dry_m * 1e-3,
+            "iono_day_km": self.sigma_iono_day_m * 1e-3,
+            "iono_night_km": self.sigma_iono_night_m * 1e-3,
+            "pole_rad": self.sigma_pole_rad,
+            "ut1_s": self.sigma_ut1_s,
+        }
 
 
 #: The paper's baseline scenario.
-BASELINE = LumioScenario()
+BASELINE = Scenario()
 
 
 def published_results() -> dict:

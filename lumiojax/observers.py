@@ -1,6 +1,7 @@
-"""Observers for occultation geometry: anything with a geocentric ICRF `state(t)`.
+"""Observers for occultation geometry: anything that implements `TrajectoryLike`.
 
-The occultation code (`lumiojax.occultation`) needs one thing of an observer: a method
+The occultation code (`lumiojax.occultation`) takes an observer that implements
+`lumiojax.protocols.TrajectoryLike`: a span `t0`, `t1` [TDB s] and a method
 
     state(t) -> (6,)   geocentric ICRF position [km] and velocity [km/s] at TDB epoch t.
 
@@ -94,6 +95,9 @@ class GroundObserver(eqx.Module):
 
     The coordinates are stored as arrays, so `jax.jacfwd` gives partials of anything built on
     `state` with respect to the site (e.g. a station position as a consider parameter).
+
+    Implements `lumiojax.protocols.TrajectoryLike`: `t0`, `t1` are the span of its
+    `earth_orientation` tables (``t_start``, ``t_stop``), over which `state` is valid.
     """
 
     lat_deg: Float[Array, ""]
@@ -118,6 +122,8 @@ class GroundObserver(eqx.Module):
         self.lat_deg = jnp.asarray(lat_deg, dtype=float)
         self.lon_deg = jnp.asarray(lon_deg, dtype=float)
         self.height_m = jnp.asarray(height_m, dtype=float)
+        # Before the (seconds-long) default Earth orientation tables are built.
+        _check_site(self.lat_deg, self.lon_deg, self.height_m)
         self.earth_orientation = (
             EarthOrientation.build() if earth_orientation is None else earth_orientation
         )
@@ -133,20 +139,17 @@ class GroundObserver(eqx.Module):
                 "earth_orientation must be a lumiojax.frames.EarthOrientation "
                 "(build it with EarthOrientation.build(t_start, t_stop))"
             )
-        # Only concrete values can be checked here; traced ones (under jit) pass through.
-        try:
-            lat, lon, h = float(self.lat_deg), float(self.lon_deg), float(self.height_m)
-        except (TypeError, jax.errors.ConcretizationTypeError):
-            return
-        if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
-            raise ValueError(f"lat_deg = {lat} is outside [-90, 90] degrees (geodetic latitude)")
-        if not (math.isfinite(lon) and -180.0 <= lon <= 360.0):
-            raise ValueError(f"lon_deg = {lon} is outside [-180, 360] degrees (east longitude)")
-        if not (math.isfinite(h) and -11_000.0 <= h <= 100_000.0):
-            raise ValueError(
-                f"height_m = {h} is outside [-11000, 100000] m; give the ellipsoidal height "
-                "in metres"
-            )
+        _check_site(self.lat_deg, self.lon_deg, self.height_m)
+
+    @property
+    def t0(self) -> float:
+        """Start of the span [TDB s]: that of the `earth_orientation` tables."""
+        return float(self.earth_orientation.t_start)
+
+    @property
+    def t1(self) -> float:
+        """End of the span [TDB s]: that of the `earth_orientation` tables."""
+        return float(self.earth_orientation.t_stop)
 
     @property
     def itrs_position(self) -> Vec3:
@@ -182,3 +185,20 @@ class GroundObserver(eqx.Module):
     def position(self, t: TDB) -> Vec3:
         """Geocentric ICRF position [km] at `t`."""
         return self.state(t)[:3]
+
+
+def _check_site(lat_deg, lon_deg, height_m) -> None:
+    """The site's ranges (concrete values only; traced ones, under jit, pass through)."""
+    try:
+        lat, lon, h = float(lat_deg), float(lon_deg), float(height_m)
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return
+    if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
+        raise ValueError(f"lat_deg = {lat} is outside [-90, 90] degrees (geodetic latitude)")
+    if not (math.isfinite(lon) and -180.0 <= lon <= 360.0):
+        raise ValueError(f"lon_deg = {lon} is outside [-180, 360] degrees (east longitude)")
+    if not (math.isfinite(h) and -11_000.0 <= h <= 100_000.0):
+        raise ValueError(
+            f"height_m = {h} is outside [-11000, 100000] m; give the ellipsoidal height "
+            "in metres"
+        )

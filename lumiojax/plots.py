@@ -1,24 +1,21 @@
-"""Figures of the reference trajectory (matplotlib, Agg backend): no science here.
+"""Figures of the reference trajectory (matplotlib `Figure` objects): no science here.
 
 `plot_orbit_rotating` draws the orbit in the Earth–Moon rotating frame (Moon-centred, x from the
 Earth to the Moon, z along the Moon's orbital angular momentum, real instantaneous geometry);
-`plot_phase_angle` draws the Sun phase angle with the science cycles shaded.
+`plot_phase_angle` draws the Sun phase angle with the science cycles shaded. Both draw on their own
+`Figure` (no pyplot state, no `matplotlib.use`: the session's backend is left alone) and return it.
 """
 
 from __future__ import annotations
 
 import os
 
-import matplotlib
+import jax
+import jax.numpy as jnp
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # files only: no display on CI or compute nodes
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .constants import DAY  # noqa: E402
+from .constants import DAY
 
 __all__ = ["plot_orbit_rotating", "plot_phase_angle"]
 
@@ -61,7 +58,8 @@ def plot_orbit_rotating(ref, path: str | os.PathLike | None = None, *, ephemeris
 
     xyz = _rotating_km(ref, ephemeris) / 1e3
     xl2 = (float(l2_point(MU)) - (1.0 - MU)) * LENGTH_UNIT / 1e3
-    fig, axes = plt.subplots(1, 3, figsize=(15, 5), constrained_layout=True)
+    fig = Figure(figsize=(15, 5), constrained_layout=True)
+    axes = fig.subplots(1, 3)
     for ax, (i, j) in zip(axes, ((0, 1), (0, 2), (1, 2))):
         ax.plot(xyz[:, i], xyz[:, j], lw=0.4, color="tab:blue")
         ax.plot(0, 0, "o", color="0.4", ms=6, label="Moon")
@@ -92,7 +90,8 @@ def plot_phase_angle(ref, path: str | os.PathLike | None = None):
     """
     t0 = float(ref.epochs[0])
     days = (np.asarray(ref.epochs) - t0) / DAY
-    fig, ax = plt.subplots(figsize=(14, 4.5), constrained_layout=True)
+    fig = Figure(figsize=(14, 4.5), constrained_layout=True)
+    ax = fig.subplots()
     ax.plot(days, np.rad2deg(np.asarray(ref.phase_angle)), lw=0.8, color="k")
     ax.axhline(90.0, color="tab:red", lw=0.8, ls="--")
     for c in ref.cycles:

@@ -8,11 +8,18 @@ Differentiation through the solve uses forward mode (``diffrax.ForwardMode``): J
 differentiates the discrete solver) and cheapest. `state_jacobian` integrates the same
 derivative as variational equations (the Jacobian of the vector field by `jax.jacfwd`, the
 state's steps), which avoids pushing every column through the solver's machinery.
+
+**Solver options.** Every integration here (and in `lumiojax.trajectory`) takes its tolerances,
+first step, step budget and solver from one `SolverOptions` object: ``options=SolverOptions()``
+(rtol = atol = 1e-12, dt0 = 60 s, 4096 steps, Dopri8) unless the caller passes another.
+
+**Trajectories.** `Trajectory` and `LinearTrajectory` implement
+`lumiojax.protocols.TrajectoryLike` (`t0`, `t1`, `state(t)`).
 """
 
 from __future__ import annotations
 
-import inspect
+import math
 from collections.abc import Sequence
 
 import diffrax as dfx
@@ -25,13 +32,17 @@ import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Float
 
-from . import _checks
+from . import checks
 from .dynamics import Dynamics, Params
+from .lumio import BASELINE
 
 __all__ = [
     "LinearTrajectory",
+    "SolverOptions",
     "Trajectory",
+    "integrate",
     "linearised",
+    "linearised_split",
     "propagate",
     "propagate_states",
     "state_jacobian",
@@ -40,8 +51,140 @@ __all__ = [
 ]
 
 
+def _tolerance(name: str, x):
+    # A positive finite scalar, kept as given when it is a JAX array (so that it is traced under
+    # `eqx.filter_jit`), else as a Python float (static there); traced values pass unchecked.
+    if isinstance(x, jax.core.Tracer):
+        return x
+    hint = f"pass a positive number, e.g. SolverOptions({name}=1e-12)"
+    if isinstance(x, (bool, np.bool_)) or x is None:
+        raise ValueError(f"SolverOptions: {name} must be a positive finite number, got {x!r}; "
+                         f"{hint}")
+    try:
+        arr = np.asarray(x)
+        v = float(arr)
+    except (TypeError, ValueError):
+        raise ValueError(f"SolverOptions: {name} must be a positive finite number (a scalar), "
+                         f"got {x!r}; {hint}") from None
+    if arr.ndim != 0 or not np.issubdtype(arr.dtype, np.number) or np.iscomplexobj(arr):
+        raise ValueError(f"SolverOptions: {name} must be a real scalar, got {x!r}; {hint}")
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"SolverOptions: {name} must be a positive finite number, got {v!r}; "
+                         f"{hint}")
+    return x if isinstance(x, jax.Array) else v
+
+
+class SolverOptions(eqx.Module):
+    """How a propagation integrates: step-size tolerances, first step, step budget and solver.
+
+    One immutable, validated object taken by every integration of lumiojax (`propagate`,
+    `propagate_states`, `state_transition`, `state_jacobian`, `linearised`, `integrate`, the
+    shooting of `lumiojax.trajectory.shooting`, the reference, the file fits and the CR3BP
+    flows, which use `lumiojax.trajectory.cr3bp.CR3BP_OPTIONS`).
+
+    **Fields** (keyword-only; defaults are those of `propagate`):
+
+    - `rtol`, `atol`: the PID step-size controller's relative and absolute tolerances (atol in
+      km and km/s); default 1e-12 each (`lumio.BASELINE`), which keeps the position error at
+      the cm level over 15 days near EML2. Positive finite scalars: Python numbers are stored
+      as floats (static, hashable: each value compiles its own solve under `eqx.filter_jit`),
+      JAX scalars as given (traced there: solves at other tolerances share a compilation, see
+      `with_array_tolerances`).
+    - `dt0`: the first step [s] (default 60 s), or None to let diffrax choose it.
+    - `max_steps`: the step budget, a positive integer (default 4096); exhausting it is an
+      error when the caller asks to throw. Dense output keeps a buffer of `max_steps` steps,
+      and under `jax.jacfwd` every Jacobian column carries its own copy, so keep it near the
+      need: a 15-day EML2 arc in the full model takes ~250 steps at the default tolerances
+      (4096 covers ~8 months there).
+    - `solver`: a `diffrax.AbstractSolver`, or None for `diffrax.Dopri8()`.
+
+    Invalid values raise a `ValueError` that names the field and what to pass. `dt0`,
+    `max_steps` are static fields. With float tolerances the object is hashable (usable as a
+    `jax.jit` static argument).
+    """
+
+    rtol: float | Float[Array, ""]
+    atol: float | Float[Array, ""]
+    dt0: float | None = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    solver: dfx.AbstractSolver | None
+
+    def __init__(
+        self,
+        *,
+        rtol: float = BASELINE.rtol,
+        atol: float = BASELINE.atol,
+        dt0: float | None = 60.0,
+        max_steps: int = 4096,
+        solver: dfx.AbstractSolver | None = None,
+    ):
+        self.rtol = _tolerance("rtol", rtol)
+        self.atol = _tolerance("atol", atol)
+        if dt0 is not None:
+            if isinstance(dt0, (bool, np.bool_)) or not isinstance(dt0, (int, float, np.number)):
+                raise ValueError(f"SolverOptions: dt0 must be a positive number of seconds or None "
+                                 f"(diffrax chooses), got {dt0!r}; e.g. SolverOptions(dt0=60.0)")
+            dt0 = float(dt0)
+            if not (math.isfinite(dt0) and dt0 > 0):
+                raise ValueError(f"SolverOptions: dt0 must be a positive finite number of seconds "
+                                 f"or None, got {dt0!r}; e.g. SolverOptions(dt0=60.0)")
+        self.dt0 = dt0
+        if isinstance(max_steps, (bool, np.bool_)) or not isinstance(max_steps,
+                                                                      (int, np.integer)):
+            raise ValueError(f"SolverOptions: max_steps must be a positive integer (the step "
+                             f"budget), got {max_steps!r}; e.g. SolverOptions(max_steps=4096)")
+        if max_steps < 1:
+            raise ValueError(f"SolverOptions: max_steps must be a positive integer, got "
+                             f"{max_steps}; e.g. SolverOptions(max_steps=4096)")
+        self.max_steps = int(max_steps)
+        if solver is not None and not isinstance(solver, dfx.AbstractSolver):
+            raise ValueError(f"SolverOptions: solver must be a diffrax solver or None (Dopri8), "
+                             f"got {type(solver).__name__}; e.g. SolverOptions(solver="
+                             "diffrax.Dopri8())")
+        self.solver = solver
+
+    def replace(self, **changes) -> SolverOptions:
+        """A copy with some fields changed (validated), e.g. ``opts.replace(max_steps=16384)``."""
+        unknown = sorted(set(changes) - {"rtol", "atol", "dt0", "max_steps", "solver"})
+        if unknown:
+            raise ValueError(f"SolverOptions has no field {unknown}; its fields are rtol, atol, "
+                             "dt0, max_steps, solver")
+        fields = {"rtol": self.rtol, "atol": self.atol, "dt0": self.dt0,
+                  "max_steps": self.max_steps, "solver": self.solver}
+        return SolverOptions(**{**fields, **changes})
+
+    def with_array_tolerances(self) -> SolverOptions:
+        """The same options with `rtol`, `atol` as float64 JAX scalars: traced under
+        `eqx.filter_jit`, so solves at other tolerances reuse one compilation."""
+        return self.replace(rtol=jnp.asarray(float(self.rtol)), atol=jnp.asarray(float(self.atol)))
+
+    @property
+    def diffrax_solver(self) -> dfx.AbstractSolver:
+        """`solver`, or `diffrax.Dopri8()` when it is None."""
+        return dfx.Dopri8() if self.solver is None else self.solver
+
+    def controller(self, **kwargs) -> dfx.PIDController:
+        """``diffrax.PIDController(rtol=rtol, atol=atol, **kwargs)`` (e.g. `jump_ts`, `step_ts`)."""
+        return dfx.PIDController(rtol=self.rtol, atol=self.atol, **kwargs)
+
+
+def _check_span(t0, t1) -> None:
+    """Finite epochs with t1 > t0: on the host when they are concrete (Python numbers or JAX
+    arrays outside a transformation), else inside the compiled program."""
+    try:
+        a, b = float(t0), float(t1)
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"t0 ({a}) and t1 ({b}) must be finite epochs [TDB s past J2000]")
+    if not b > a:
+        raise ValueError(f"t1 ({b}) must be after t0 ({a}): lumiojax propagates forward in time")
+
+
 class Trajectory(eqx.Module):
     """A propagated arc: dense, differentiable state of the spacecraft over ``[t0, t1]``.
+
+    Implements `lumiojax.protocols.TrajectoryLike` (`t0`, `t1`, `state(t)`).
 
     `state(t)` is jittable, vmappable over `t` and differentiable with respect to whatever the
     trajectory was computed from (initial state, parameters), since it is the diffrax dense
@@ -98,6 +241,8 @@ class LinearTrajectory(eqx.Module):
     `state(t)` (light time, Doppler, occultation roots) then gets its Jacobian with respect to
     every column from one `jax.jacfwd` over `dp`, without carrying the columns through the
     solver. Away from ``dp = 0`` it is the first-order model, not a re-propagation.
+
+    Implements `lumiojax.protocols.TrajectoryLike` (`t0`, `t1`, `state(t)`).
 
     **Fields:** `t0`, `t1` [TDB s]; `solution` (dense `diffrax.Solution` of the packed
     $(y, \Phi)$); `dp` (the parameter offset, flat, in the order of `linearised`'s names).
@@ -157,7 +302,7 @@ def _linear_state(t, dp, sol_dyn, sol_static):
         dots = jtu.tree_leaves(d_dot, is_leaf=zero)
         live = [i for i, x in enumerate(dots) if not zero(x)]
         if live:
-            # The solution itself differentiated (e.g. through `_linearised`): a JVP in the
+            # The solution itself differentiated (e.g. through `linearised`): a JVP in the
             # leaves that carry tangents only (instantiated zeros would meet the inf padding
             # of the dense buffers).
             def z_of(*xs):
@@ -181,11 +326,7 @@ def propagate(
     t1: float,
     params: Params | None = None,
     *,
-    rtol: float = 1e-12,
-    atol: float = 1e-12,
-    dt0: float | None = 60.0,
-    max_steps: int = 4096,
-    solver: dfx.AbstractSolver | None = None,
+    options: SolverOptions = SolverOptions(),
     throw: bool = True,
 ) -> Trajectory:
     r"""Integrate the spacecraft state from `t0` to `t1` with dense output.
@@ -196,14 +337,9 @@ def propagate(
     - `y0`: geocentric ICRF state at `t0` [km, km/s].
     - `t0`, `t1`: arc bounds [TDB s past J2000] (static floats or traced scalars).
     - `params`: the parameter pytree (default `dynamics.default_params()`).
-    - `rtol`, `atol`: step-size control tolerances (atol in km and km/s). The defaults keep the
-      position error at the cm level over 15 days near EML2.
-    - `dt0`: initial step [s].
-    - `max_steps`: step budget; exhausting it is an error (when `throw`). Dense output keeps a
-      buffer of `max_steps` steps, and under `jax.jacfwd` every Jacobian column carries its own
-      copy, so keep it near the need: a 15-day EML2 arc in the full model takes ~250 steps at
-      the default tolerances (the default 4096 covers ~8 months there).
-    - `solver`: defaults to `diffrax.Dopri8()`.
+    - `options`: the `SolverOptions` (tolerances, first step, step budget, solver); the
+      defaults keep the position error at the cm level over 15 days near EML2. Dense output
+      keeps a buffer of ``options.max_steps`` steps (see `SolverOptions`).
     - `throw`: raise on failure (step budget, non-finite state). With ``throw=False`` the caller
       reads `trajectory.solution.result` (for sweeps).
 
@@ -211,14 +347,45 @@ def propagate(
 
     A `Trajectory`.
     """
-    sol = _solve(dynamics, y0, t0, t1, params, dfx.SaveAt(dense=True, t1=True), rtol=rtol,
-                 atol=atol, dt0=dt0, max_steps=max_steps, solver=solver, throw=throw)
+    sol = integrate(dynamics, y0, t0, t1, params, dfx.SaveAt(dense=True, t1=True), options,
+                    throw=throw)
     return Trajectory(jnp.asarray(t0, dtype=float), jnp.asarray(t1, dtype=float), sol)
 
 
-def _solve(dynamics, y0, t0, t1, params, saveat, *, rtol, atol, dt0, max_steps, solver, throw):
-    # The one diffeqsolve behind `propagate` and `propagate_states`, with their input checks and
-    # their errors for an exhausted step budget or a non-finite state.
+def integrate(
+    dynamics,
+    y0,
+    t0,
+    t1,
+    params: Params | None,
+    saveat: dfx.SaveAt,
+    options: SolverOptions = SolverOptions(),
+    *,
+    throw: bool = True,
+) -> dfx.Solution:
+    r"""The one `diffrax.diffeqsolve` behind every propagation, with its checks and errors.
+
+    Dopri8 (or ``options.solver``), PID step-size control at ``options.rtol``/``options.atol``
+    told about the vector field's `jump_ts`, forward-mode differentiation, ``options.dt0`` and
+    ``options.max_steps``. Checks the inputs (one (6,) state, ``t1 > t0`` for static bounds,
+    a finite state, the arc inside the ephemeris and Earth-orientation tables) and, with
+    `throw`, raises for an exhausted step budget or a non-finite solution.
+
+    **Arguments:**
+
+    - `dynamics`: the vector field: a `Dynamics`, or the variational field of
+      `state_jacobian` (with `y0` a pair).
+    - `y0`: the (6,) state at `t0`, or a pair ``(state (6,), tangent (6, n))`` of variational
+      equations: packed into one vector for the solve, the step size set by the state's error
+      alone, and unpacked again in the returned ``ys``.
+    - `t0`, `t1`: the arc [TDB s]; `params`: the vector field's args (default
+      ``dynamics.default_params()``); `saveat`: a `diffrax.SaveAt`.
+    - `options`: the `SolverOptions`; `throw`: as `propagate`.
+
+    **Returns:**
+
+    The `diffrax.Solution`.
+    """
     params = dynamics.default_params() if params is None else params
     augmented = isinstance(y0, tuple)  # (state, tangent) of the variational equations
     state0 = jnp.asarray(y0[0] if augmented else y0, dtype=float)
@@ -226,12 +393,14 @@ def _solve(dynamics, y0, t0, t1, params, saveat, *, rtol, atol, dt0, max_steps, 
         raise ValueError(
             f"y0 must be one (6,) state (km, km/s), got shape {state0.shape}; use jax.vmap"
         )
-    if isinstance(t0, (int, float)) and isinstance(t1, (int, float)) and not t1 > t0:
-        raise ValueError(f"t1 ({t1}) must be after t0 ({t0}): lumiojax propagates forward in time")
+    _check_span(t0, t1)
+    if isinstance(t0, jax.core.Tracer) or isinstance(t1, jax.core.Tracer):
+        # Traced epochs: checked in the program, on the value the solve reads (so this message
+        # comes before diffrax's own sign check).
+        t1 = eqx.error_if(t1, ~(t1 > t0), "t1 must be after t0: lumiojax propagates forward in "
+                          "time")
     jump_ts = dynamics.jump_ts
-    controller = dfx.PIDController(
-        rtol=rtol,
-        atol=atol,
+    controller = options.controller(
         jump_ts=None if jump_ts is None else jnp.asarray(jump_ts),
         # The error of the state alone sets the steps (the tangent rides along).
         norm=(lambda err: optx.rms_norm(err[:6])) if augmented else optx.rms_norm,
@@ -251,9 +420,9 @@ def _solve(dynamics, y0, t0, t1, params, saveat, *, rtol, atol, dt0, max_steps, 
     else:
         y0 = state0
     # Every stage lies in [t0, t1], checked above: the vector field is traced without its
-    # per-call checks (see lumiojax._checks).
-    with _checks.unchecked():
-        sol = _diffeqsolve(field, y0, t0, t1, params, saveat, controller, dt0, max_steps, solver)
+    # per-call checks (see lumiojax.checks).
+    with checks.unchecked():
+        sol = _diffeqsolve(field, y0, t0, t1, params, saveat, controller, options)
     if augmented:
         ys = sol.ys
         sol = eqx.tree_at(lambda s: s.ys, sol,
@@ -263,9 +432,9 @@ def _solve(dynamics, y0, t0, t1, params, saveat, *, rtol, atol, dt0, max_steps, 
         sol = eqx.error_if(
             sol,
             sol.result == dfx.RESULTS.max_steps_reached,
-            f"propagation used its whole step budget (max_steps={max_steps}) before reaching t1; "
-            "raise max_steps, loosen rtol/atol, or check the initial state (an impact or escape "
-            "makes steps tiny)",
+            f"propagation used its whole step budget (max_steps={options.max_steps}) before "
+            "reaching t1; raise SolverOptions.max_steps, loosen rtol/atol, or check the initial "
+            "state (an impact or escape makes steps tiny)",
         )
         sol = eqx.error_if(
             sol,
@@ -276,18 +445,18 @@ def _solve(dynamics, y0, t0, t1, params, saveat, *, rtol, atol, dt0, max_steps, 
     return sol
 
 
-def _diffeqsolve(field, y0, t0, t1, params, saveat, controller, dt0, max_steps, solver):
+def _diffeqsolve(field, y0, t0, t1, params, saveat, controller, options):
     return dfx.diffeqsolve(
         dfx.ODETerm(lambda t, y, p: field(t, y, p)),
-        dfx.Dopri8() if solver is None else solver,
+        options.diffrax_solver,
         t0=t0,
         t1=t1,
-        dt0=dt0,
+        dt0=options.dt0,
         y0=y0,
         args=params,
         saveat=saveat,
         stepsize_controller=controller,
-        max_steps=max_steps,
+        max_steps=options.max_steps,
         adjoint=dfx.ForwardMode(),
         throw=False,
     )
@@ -295,7 +464,7 @@ def _diffeqsolve(field, y0, t0, t1, params, saveat, controller, dt0, max_steps, 
 
 def _check_tables(field, x, t0, t1):
     # The arc [t0, t1] inside the ephemeris window and the Earth-orientation span, once.
-    dyn = getattr(field, "dynamics", field)
+    dyn = field.dynamics if isinstance(field, _Variational) else field
     eph = dyn.ephemeris
     bad = (t0 < eph.t_start) | (t1 > eph.t_stop) | ~jnp.isfinite(t0) | ~jnp.isfinite(t1)
     x = eqx.error_if(x, bad, "the propagation arc [t0, t1] reaches outside the ephemeris: "
@@ -318,25 +487,20 @@ def propagate_states(
     ts: Float[Array, " n"],
     params: Params | None = None,
     *,
-    rtol: float = 1e-12,
-    atol: float = 1e-12,
-    dt0: float | None = 60.0,
-    max_steps: int = 4096,
-    solver: dfx.AbstractSolver | None = None,
+    options: SolverOptions = SolverOptions(),
     throw: bool = True,
 ) -> Float[Array, "n 6"]:
     r"""The states at epochs `ts` only, without dense output: the fast path for Jacobians.
 
     The same solve as `propagate` from `t0` to ``ts[-1]`` (same solver, step control and jump
     times, so the same steps), saving the state at each epoch (``diffrax.SaveAt(ts=...)``; the
-    solver interpolates inside the step that contains it). Nothing of size `max_steps` is kept,
+    solver interpolates inside the step that contains it). Nothing of size ``max_steps`` is kept,
     so under `jax.jacfwd` the cost does not grow with the step budget (a dense `Trajectory`
     keeps `max_steps` steps of interpolation coefficients for every Jacobian column).
 
     **Arguments:**
 
-    - `dynamics`, `y0`, `t0`, `params`, `rtol`, `atol`, `dt0`, `max_steps`, `solver`, `throw`:
-      as `propagate`.
+    - `dynamics`, `y0`, `t0`, `params`, `options`, `throw`: as `propagate`.
     - `ts`: epochs [TDB s], non-decreasing, in ``[t0, ts[-1]]``.
 
     **Returns:**
@@ -352,8 +516,7 @@ def propagate_states(
             raise ValueError("ts must be non-decreasing (sort the epochs and reorder the result)")
         if isinstance(t0, (int, float, np.floating)) and tn[0] < t0:
             raise ValueError(f"ts starts at {tn[0]}, before t0 = {t0}: lumiojax propagates forward")
-    sol = _solve(dynamics, y0, t0, ts[-1], params, dfx.SaveAt(ts=ts), rtol=rtol, atol=atol,
-                 dt0=dt0, max_steps=max_steps, solver=solver, throw=throw)
+    sol = integrate(dynamics, y0, t0, ts[-1], params, dfx.SaveAt(ts=ts), options, throw=throw)
     return sol.ys
 
 
@@ -393,13 +556,6 @@ def _twice(x):
     return x, x
 
 
-def _solve_defaults() -> dict:
-    # The solver options of `propagate_states` (its keyword defaults), for the callers that
-    # build a `_solve` of their own, so the defaults are stated once.
-    sig = inspect.signature(propagate_states)
-    return {k: p.default for k, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY}
-
-
 def _free_and_fixed(y0, params: Params, wrt):
     # The differentiated (y0, {k: params[k] for k in wrt}) and the rest of the parameters.
     if wrt is None:
@@ -430,10 +586,7 @@ def state_transition(
     t1: Float[Array, ""],
     params: Params | None = None,
     *,
-    rtol: float = 1e-12,
-    atol: float = 1e-12,
-    dt0: float | None = 60.0,
-    max_steps: int = 4096,
+    options: SolverOptions = SolverOptions(),
     throw: bool = True,
 ) -> tuple[Float[Array, "6"], Float[Array, "6 6"]]:
     r"""The end state $y(t_1)$ and the state transition matrix $\Phi(t_1, t_0)$.
@@ -452,8 +605,7 @@ def state_transition(
     """
     params = dynamics.default_params() if params is None else params
     field, z0, xp = _variational_problem(dynamics, (jnp.asarray(y0, dtype=float), {}), params)
-    sol = _solve(field, z0, t0, t1, xp, dfx.SaveAt(t1=True),
-                 rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps, solver=None, throw=throw)
+    sol = integrate(field, z0, t0, t1, xp, dfx.SaveAt(t1=True), options, throw=throw)
     y1, stm = sol.ys[0][-1], sol.ys[1][-1]
     if not throw:
         ok = sol.result == dfx.RESULTS.successful
@@ -496,7 +648,9 @@ def state_jacobian(
     ts: Float[Array, " n"],
     params: Params,
     wrt: Sequence[str] | None = None,
-    **propagate_kwargs,
+    *,
+    options: SolverOptions = SolverOptions(),
+    throw: bool = True,
 ) -> tuple[Float[Array, "n 6"], Float[Array, "n 6 p"], list[str]]:
     r"""States at epochs `ts` and their Jacobian $\partial x(t_i)/\partial p$, with column names.
 
@@ -519,7 +673,7 @@ def state_jacobian(
     - `dynamics`, `y0`, `t0`, `t1`, `params`: as `propagate`.
     - `ts`: epochs [TDB s] at which states are wanted.
     - `wrt`: top-level keys of `params` to differentiate (default: all except field coefficients).
-    - `propagate_kwargs`: passed to `propagate_states` (`rtol`, `atol`, `max_steps`, ...).
+    - `options`, `throw`: as `propagate_states`.
 
     **Returns:**
 
@@ -531,16 +685,15 @@ def state_jacobian(
         if np.any(np.asarray(ts) > t1):
             raise ValueError(f"every epoch of ts must be <= t1 = {t1}")
     states, jac = _state_jacobian(dynamics, free, fixed, jnp.asarray(t0, dtype=float), ts,
-                                  propagate_kwargs)
+                                  options, throw)
     return states, jac, flatten_names({"y0": free[0]}) + flatten_names(free[1])
 
 
 @eqx.filter_jit
-def _state_jacobian(dynamics, free, fixed, t0, ts, propagate_kwargs):
+def _state_jacobian(dynamics, free, fixed, t0, ts, options, throw):
     # Module level, so repeated calls with the same shapes reuse one compilation.
     field, z0, xp = _variational_problem(dynamics, free, fixed)
-    opts = {**_solve_defaults(), **propagate_kwargs}
-    return _solve(field, z0, t0, ts[-1], xp, dfx.SaveAt(ts=ts), **opts).ys
+    return integrate(field, z0, t0, ts[-1], xp, dfx.SaveAt(ts=ts), options, throw=throw).ys
 
 
 def linearised(
@@ -550,7 +703,9 @@ def linearised(
     t1: float,
     params: Params | None = None,
     wrt: Sequence[str] | None = None,
-    **propagate_kwargs,
+    *,
+    options: SolverOptions = SolverOptions(),
+    throw: bool = True,
 ) -> tuple[LinearTrajectory, list[str]]:
     r"""The arc and its Jacobian as one dense `LinearTrajectory`, with column names.
 
@@ -561,9 +716,8 @@ def linearised(
     Jacobian of any observable `h` built on the trajectory, equal to `jax.jacfwd` through
     `propagate` to rounding and far cheaper with many columns (the study's 152).
 
-    **Arguments:** as `state_jacobian` (no `ts`); `propagate_kwargs` as `propagate`
-    (`rtol`, `atol`, `max_steps`, ...). The dense buffer holds `max_steps` steps of
-    6 (1 + p) components.
+    **Arguments:** as `state_jacobian` (no `ts`); `options`, `throw` as `propagate`. The dense
+    buffer holds ``options.max_steps`` steps of 6 (1 + p) components.
 
     **Returns:**
 
@@ -571,15 +725,41 @@ def linearised(
     """
     params = dynamics.default_params() if params is None else params
     free, fixed = _free_and_fixed(y0, params, wrt)
-    traj = _linearised(dynamics, free, fixed, jnp.asarray(t0, dtype=float),
-                       jnp.asarray(t1, dtype=float), None, propagate_kwargs)
+    traj = linearised_split(dynamics, free, fixed, jnp.asarray(t0, dtype=float),
+                            jnp.asarray(t1, dtype=float), None, options, throw=throw)
     return traj, flatten_names({"y0": free[0]}) + flatten_names(free[1])
 
 
 @eqx.filter_jit
-def _linearised(dynamics, free, fixed, t0, t1, merge, propagate_kwargs):
-    # `merge` (static): how the free parameters enter the fixed ones (default: top-level keys).
+def linearised_split(
+    dynamics: Dynamics,
+    free: tuple[Float[Array, "6"], Params],
+    fixed: Params,
+    t0: Float[Array, ""],
+    t1: Float[Array, ""],
+    merge=None,
+    options: SolverOptions = SolverOptions(),
+    *,
+    throw: bool = True,
+) -> LinearTrajectory:
+    r"""`linearised` with the differentiated parameters given explicitly (compiled once per shapes).
+
+    **Arguments:**
+
+    - `dynamics`: the force model.
+    - `free`: ``(y0 (6,), sub)``: the initial state and the parameter pytree `sub` to
+      differentiate; the trajectory's `dp` is their `jax.flatten_util.ravel_pytree` order.
+    - `fixed`: the parameters held fixed.
+    - `t0`, `t1`: the arc [TDB s] (arrays, so arcs of equal shapes share one compilation).
+    - `merge`: ``merge(fixed, sub) -> params`` (static; default: the top-level keys of `sub`
+      replace those of `fixed`), e.g. to free a subset of the GMs.
+    - `options`, `throw`: as `propagate`.
+
+    **Returns:**
+
+    The `LinearTrajectory` (no column names: see `linearised`).
+    """
     field, z0, xp = _variational_problem(dynamics, free, fixed, merge)
-    opts = {**_solve_defaults(), **propagate_kwargs}
-    sol = _solve(field, z0, t0, t1, xp, dfx.SaveAt(dense=True, t1=True), **opts)
+    sol = integrate(field, z0, t0, t1, xp, dfx.SaveAt(dense=True, t1=True), options, throw=throw)
     return LinearTrajectory(t0, t1, sol, jnp.zeros(6 + xp.size))
+

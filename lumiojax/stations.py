@@ -40,6 +40,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from ._types import TDB, Array, Float, State6, Vec3
 from .frames import EarthOrientation, gcrs_to_itrs, itrs_to_gcrs_and_rate
+from .lumio import BASELINE
 
 __all__ = [
     "Station",
@@ -51,8 +52,10 @@ __all__ = [
     "COUNT_TIME",
     "LIGHT_TIME_MARGIN",
     "load_stations",
+    "StationTable",
     "get_station",
     "station_index",
+    "as_station_tuple",
     "enu_matrix",
     "station_state_gcrs",
     "elevation_azimuth",
@@ -67,10 +70,10 @@ __all__ = [
 _DATA = os.path.join(os.path.dirname(__file__), "data", "estrack_stations.csv")
 #: Ellipsoid of NAIF PINPOINT for ``estrack_v04.bsp`` (pck00010 Earth radii) [km]: (a, b).
 PINPOINT_ELLIPSOID = (6378.1366, 6356.7519)
-#: Default elevation mask [deg].
-DEFAULT_MASK_DEG = 10.0
+#: Default elevation mask [deg] (`lumio.BASELINE.elevation_mask_deg`).
+DEFAULT_MASK_DEG = BASELINE.elevation_mask_deg
 #: Doppler count time and spacing of the range/Doppler samples [s] (the paper's 60 s).
-COUNT_TIME = 60.0
+COUNT_TIME = BASELINE.count_time_s
 #: The schedule's first count interval starts this long after the cycle start [s], so that the
 #: uplink transmit epoch (≤ 2·1.6 s of round-trip light time before reception at EML2) of the
 #: first sample still lies inside the propagated arc.
@@ -79,11 +82,10 @@ LIGHT_TIME_MARGIN = 10.0
 RANGE, DOPPLER = 0, 1
 _HOUR = 3600.0
 #: The paper's passes: (position in the cycle as a fraction, length [s], label). Position 0 puts
-#: the pass at the start of the cycle, 1 at the end, 0.5 centres it.
-DEFAULT_PASSES: tuple[tuple[float, float, str], ...] = (
-    (0.0, 3 * _HOUR, "start"),
-    (0.5, 2 * _HOUR, "middle"),
-    (1.0, 3 * _HOUR, "end"),
+#: the pass at the start of the cycle, 1 at the end, 0.5 centres it (lengths:
+#: `lumio.BASELINE.pass_hours`).
+DEFAULT_PASSES: tuple[tuple[float, float, str], ...] = tuple(
+    zip((0.0, 0.5, 1.0), BASELINE.pass_lengths_s, ("start", "middle", "end"))
 )
 #: The pass placement rules of `build_schedule` (the first is the default).
 PLACEMENTS: tuple[str, ...] = ("best_elevation", "culmination", "nearest")
@@ -145,8 +147,43 @@ def load_stations(path: str = _DATA) -> dict[str, Station]:
 _ALL = load_stations()
 #: Names of the paper's ESTRACK stations, in station-index order.
 ESTRACK_NAMES: tuple[str, ...] = ("CEBREROS", "MALARGUE", "NEW_NORCIA", "KOUROU")
+
+
+class StationTable(dict):
+    """A dict name → `Station` whose lookups take any spelling `get_station` takes
+    (``ESTRACK["cebreros"]``, ``ESTRACK["DSA 2"]``); an unknown name raises a `KeyError` that
+    lists the known ones. Iteration and keys keep the kernel names."""
+
+    def _key(self, name):
+        if isinstance(name, str) and not dict.__contains__(self, name):
+            try:
+                return get_station(name).name
+            except ValueError:
+                pass
+        return name
+
+    def __getitem__(self, name):
+        key = self._key(name)
+        if not dict.__contains__(self, key):
+            raise KeyError(f"no station {name!r} here; known: {list(self)} (any case, or the DSA "
+                           "label)")
+        return dict.__getitem__(self, key)
+
+    def __contains__(self, name):
+        return dict.__contains__(self, self._key(name))
+
+    def get(self, name, default=None):
+        return self[name] if name in self else default
+
+
+jax.tree_util.register_pytree_node(  # a pytree like the dict it is (keys in order)
+    StationTable,
+    lambda t: (tuple(t.values()), tuple(t.keys())),
+    lambda keys, values: StationTable(zip(keys, values)),
+)
+
 #: The paper's four ESTRACK stations (Cebreros DSA 2, Malargüe DSA 3, New Norcia DSA 1, Kourou).
-ESTRACK: dict[str, Station] = {n: _ALL[n] for n in ESTRACK_NAMES}
+ESTRACK: StationTable = StationTable((n, _ALL[n]) for n in ESTRACK_NAMES)
 
 
 def get_station(name: str) -> Station:
@@ -170,7 +207,8 @@ def get_station(name: str) -> Station:
     )
 
 
-def _as_tuple(stations) -> tuple[Station, ...]:
+def as_station_tuple(stations) -> tuple[Station, ...]:
+    """`stations` (a `Station`, or a sequence or dict of Stations or names) as a `Station` tuple."""
     if isinstance(stations, Station):
         return (stations,)
     if isinstance(stations, Mapping):
@@ -183,7 +221,7 @@ def _as_tuple(stations) -> tuple[Station, ...]:
 
 def station_index(stations, name: str | Station) -> int:
     """Index of station `name` in `stations` (a dict or sequence of `Station`)."""
-    stations = _as_tuple(stations)
+    stations = as_station_tuple(stations)
     target = name.name if isinstance(name, Station) else get_station(name).name
     for i, st in enumerate(stations):
         if st.name == target:
@@ -518,7 +556,7 @@ def build_schedule(
     among them), and when no station sees the spacecraft above the mask during any pass
     (nothing to track).
     """
-    st = _as_tuple(stations)
+    st = as_station_tuple(stations)
     cycle_start, cycle_end = float(cycle_start), float(cycle_end)
     if not (math.isfinite(cycle_start) and math.isfinite(cycle_end) and cycle_end > cycle_start):
         raise ValueError(f"need cycle_start < cycle_end [TDB s], got ({cycle_start}, {cycle_end})")

@@ -74,7 +74,10 @@ The lit-limb margin is $\gamma - \theta_{eff}$ with $\gamma = \operatorname{atan
 (the signed $\alpha^*$, positive on the dark side) and $\theta_{eff} = \theta$ for
 $\phi < 90^\circ$, $0$ above: continuous in $\phi$, and $m \ge 0$ iff the hard rule passes. As
 $k \to \infty$ each weight tends to the hard rule (off the boundaries). The hard rule stays the
-reference; the twin is for gradient studies only, never used in its place.
+reference; the twin is for gradient studies only, never used in its place. Its thresholds can
+be differentiable leaves (`SmoothThresholds`: `VisibilityRules` holds them static), and
+`smooth_exclusion_weight` gives the Sun/Earth part from angles already computed (a study plan
+keeps them for every event).
 """
 
 from __future__ import annotations
@@ -90,6 +93,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from ._types import Vec3
 from .constants import R_MOON
 from .frames import lmrf_matrix
+from .lumio import BASELINE
 from .stars import aberration
 
 __all__ = [
@@ -103,6 +107,8 @@ __all__ = [
     "MAGNITUDE",
     "event_visibility",
     "event_visibility_smooth",
+    "SmoothThresholds",
+    "smooth_exclusion_weight",
     "summarise",
     "moon_disc_margin",
     "min_distance_for_disc",
@@ -135,9 +141,9 @@ class VisibilityRules(eqx.Module):
       point vector) or ``"direction"`` (the star direction from the probe).
     """
 
-    exclusion_deg: float = eqx.field(default=17.5, static=True)
-    fov_deg: float = eqx.field(default=6.0, static=True)
-    vmax: float = eqx.field(default=6.0, static=True)
+    exclusion_deg: float = eqx.field(default=BASELINE.exclusion_deg, static=True)
+    fov_deg: float = eqx.field(default=BASELINE.fov_deg, static=True)
+    vmax: float = eqx.field(default=BASELINE.vmax, static=True)
     use_sun_earth: bool = eqx.field(default=True, static=True)
     use_lit_limb: bool = eqx.field(default=True, static=True)
     use_fov: bool = eqx.field(default=True, static=True)
@@ -338,6 +344,7 @@ def event_visibility_smooth(
     vmag: Float[ArrayLike, ""],
     rules: VisibilityRules = VisibilityRules(),
     sharpness: Float[ArrayLike, ""] = 10.0,
+    thresholds: SmoothThresholds | None = None,
 ) -> dict[str, Array]:
     r"""Smooth twin of `event_visibility`: weights in (0, 1) instead of booleans.
 
@@ -354,12 +361,17 @@ def event_visibility_smooth(
 
     - `sharpness`: $k > 0$ (dimensionless); the weight goes from 0.27 to 0.73 over a margin of
       $\pm 1/k$ degree (or magnitude).
+    - `thresholds`: a `SmoothThresholds`: its (differentiable) exclusion angle, field of view,
+      magnitude cut and sharpness replace those of `rules` and `sharpness` (the rules' switches
+      and `lit_limb_st` still apply).
 
     **Returns:**
 
     A dict of scalar float weights ``"sun"``, ``"earth"``, ``"lit_limb"``, ``"fov"``,
     ``"magnitude"``, ``"visible"``, and the margins ``"margin_<rule>"`` [rad for angles, mag].
     """
+    if thresholds is not None:
+        sharpness = thresholds.sharpness
     if isinstance(sharpness, (int, float)) and not sharpness > 0:
         raise ValueError(
             f"sharpness must be > 0, got {sharpness}; larger is closer to the hard rule"
@@ -372,14 +384,15 @@ def event_visibility_smooth(
         r_sc, v_sc, r_moon, r_sun, r_earth, u_star, vmag
     )
     g = _geometry(r_sc, v_sc, r_moon, r_sun, r_earth, u_star, rules)
-    excl = rules.exclusion_deg * _DEG
+    th = rules if thresholds is None else thresholds
+    excl = th.exclusion_deg * _DEG
     θ_eff = jnp.where(g["phase_angle"] < 0.5 * jnp.pi, g["theta"], 0.0)
     margins = dict(
         sun=g["sun_angle"] - excl,
         earth=g["earth_angle"] - excl,
         lit_limb=g["gamma"] - θ_eff,
-        fov=0.5 * rules.fov_deg * _DEG - g["star_offset"],
-        magnitude=rules.vmax - vmag,
+        fov=0.5 * th.fov_deg * _DEG - g["star_offset"],
+        magnitude=th.vmax - vmag,
     )
     scales = dict(sun=_DEG, earth=_DEG, lit_limb=_DEG, fov=_DEG, magnitude=1.0)
     w = {k: jax.nn.sigmoid(sharpness * m / scales[k]) for k, m in margins.items()}
@@ -391,6 +404,73 @@ def event_visibility_smooth(
     out["visible"] = vis
     out.update({f"margin_{k}": m for k, m in margins.items()})
     return out
+
+
+class SmoothThresholds(eqx.Module):
+    r"""The camera rules' thresholds as differentiable leaves, for smooth relaxations.
+
+    `VisibilityRules` holds its thresholds static (they are part of the compiled hard rule);
+    here they are arrays, so `jax.grad` of anything built on `event_visibility_smooth` or
+    `smooth_exclusion_weight` reaches them (trade studies of the exclusion angle, the field of
+    view, the magnitude cut). Defaults: the paper's, `lumio.BASELINE`.
+
+    **Fields:** `exclusion_deg` [deg], `fov_deg` [deg] (full field), `vmax` [mag], `sharpness`
+    $k > 0$ (dimensionless: a weight goes 0.27 → 0.73 over ±1/k degree or magnitude).
+    """
+
+    exclusion_deg: Float[Array, ""]
+    fov_deg: Float[Array, ""]
+    vmax: Float[Array, ""]
+    sharpness: Float[Array, ""]
+
+    def __init__(self, exclusion_deg=BASELINE.exclusion_deg, fov_deg=BASELINE.fov_deg,
+                 vmax=BASELINE.vmax, sharpness=10.0):
+        for name, v in (("exclusion_deg", exclusion_deg), ("fov_deg", fov_deg), ("vmax", vmax),
+                        ("sharpness", sharpness)):
+            if isinstance(v, (int, float)) and not math.isfinite(v):
+                raise ValueError(f"SmoothThresholds.{name} must be finite, got {v}")
+        if isinstance(sharpness, (int, float)) and not sharpness > 0:
+            raise ValueError(f"sharpness must be > 0, got {sharpness}; larger is closer to the "
+                             "hard rule")
+        self.exclusion_deg = jnp.asarray(exclusion_deg, dtype=float)
+        self.fov_deg = jnp.asarray(fov_deg, dtype=float)
+        self.vmax = jnp.asarray(vmax, dtype=float)
+        self.sharpness = jnp.asarray(sharpness, dtype=float)
+
+    @classmethod
+    def from_rules(cls, rules: VisibilityRules, sharpness=10.0) -> SmoothThresholds:
+        """The thresholds of `rules` as leaves."""
+        return cls(rules.exclusion_deg, rules.fov_deg, rules.vmax, sharpness)
+
+
+def smooth_exclusion_weight(
+    sun_angle: Float[ArrayLike, "..."],
+    earth_angle: Float[ArrayLike, "..."],
+    exclusion_deg: Float[ArrayLike, ""],
+    sharpness: Float[ArrayLike, ""] = 10.0,
+) -> Float[Array, "..."]:
+    r"""Smooth Sun/Earth exclusion weight $\sigma(k(lpha_\odot-\epsilon)/1^\circ)\,
+    \sigma(k(lpha_\oplus-\epsilon)/1^\circ)$ of events whose angles are known.
+
+    The product of `event_visibility_smooth`'s ``"sun"`` and ``"earth"`` weights, from the
+    apparent angles from the boresight (`event_visibility`'s diagnostics, kept for every event
+    of a study plan: `study.plan.EVENT_ANGLES`), evaluated in log space so that a far-excluded
+    event gets a tiny positive weight instead of an underflow to 0.
+
+    **Arguments:** `sun_angle`, `earth_angle` [rad]; `exclusion_deg` $\epsilon$ [deg] (may be
+    traced: `SmoothThresholds.exclusion_deg`); `sharpness` $k > 0$.
+
+    **Returns:** weights in (0, 1], the shape of the angles.
+    """
+    if isinstance(sharpness, (int, float)) and not sharpness > 0:
+        raise ValueError(f"sharpness must be > 0, got {sharpness}; larger is closer to the hard "
+                         "rule")
+    k = jnp.asarray(sharpness, dtype=float)
+    k = eqx.error_if(k, ~(k > 0), "sharpness must be > 0; larger is closer to the hard rule")
+    excl = jnp.asarray(exclusion_deg, dtype=float) * _DEG
+    logw = (jax.nn.log_sigmoid(k * (jnp.asarray(sun_angle) - excl) / _DEG)
+            + jax.nn.log_sigmoid(k * (jnp.asarray(earth_angle) - excl) / _DEG))
+    return jnp.exp(logw)
 
 
 # -- Reports and checks ---------------------------------------------------------------------------

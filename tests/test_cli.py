@@ -53,13 +53,16 @@ def test_summary_writes_json(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_study_one_cycle(tmp_path, capsys):
-    # The main job on one short science cycle (15, 2.9 days) of the packaged reference, as the
+def test_study_one_cycle(tmp_path, capsys, quick_study_command):
+    # The main job on one short science cycle (16, 4.8 days) of the packaged reference, as the
     # command line runs it: stable file names and columns, the paper's numbers beside ours, and
-    # the default model's sweeps monotone (smaller noise / shape sigma never increase σ).
+    # the default model's sweeps monotone (smaller noise / shape sigma never increase σ). The
+    # force model is tests/conftest.py's QUICK one (degree 2/4 fields, 30-min grid): the command
+    # then reuses the compiled stages of the study tests' synthetic arc (same padded shapes).
     import csv
 
-    assert main(["study", "--cycles", "15", "--out", str(tmp_path), "--no-progress"]) == 0
+    cycle = str(quick_study_command)
+    assert main(["study", "--cycles", cycle, "--out", str(tmp_path), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "paper: 0.72 0.60 0.51" in printed
 
@@ -78,7 +81,7 @@ def test_study_one_cycle(tmp_path, capsys):
     budget = read("consider_budget.csv")
     assert list(budget[0])[:6] == ["cycle", "scenario", "group", "R_m", "T_m", "N_m"]
     for sc in ("radiometric", "radiometric+occultations"):
-        one = [r for r in budget if r["cycle"] == "15" and r["scenario"] == sc]
+        one = [r for r in budget if r["cycle"] == cycle and r["scenario"] == sc]
         total = next(r for r in one if r["group"] == "total")
         parts = [r for r in one if r["group"] != "total"]
         assert {"formal", "stations", "troposphere", "ionosphere", "EOP"} <= {
@@ -89,9 +92,9 @@ def test_study_one_cycle(tmp_path, capsys):
             assert sum(float(r[c]) for r in parts) == pytest.approx(float(total[c]), rel=1e-5)
     media = read("media_variants.csv")
     assert {r["variant"] for r in media} >= {"iono_S", "iono_X", "iono_S_range_only"}
-    default = next(r for r in media if r["variant"] == "iono_S" and r["cycle"] == "15")
+    default = next(r for r in media if r["variant"] == "iono_S" and r["cycle"] == cycle)
     assert float(default["T_occ_m"]) == pytest.approx(float(rows[0]["T_occ_m"]), rel=1e-9)
-    assert [r["cycle"] for r in rows] == ["15", "all"]
+    assert [r["cycle"] for r in rows] == [cycle, "all"]
     assert int(rows[0]["n_occultations"]) > 0
     for c in "RTN":
         assert 0 < float(rows[0][f"{c}_occ_m"]) <= float(rows[0][f"{c}_rad_m"])
@@ -99,7 +102,7 @@ def test_study_one_cycle(tmp_path, capsys):
                          ("sensitivity_shape.csv", [10.0, 100.0, 1000.0])):
         sw = read(name)
         assert list(sw[0]) == ["cycle", "sigma", "R_m", "T_m", "N_m"]
-        one = sorted((r for r in sw if r["cycle"] == "15"), key=lambda r: float(r["sigma"]))
+        one = sorted((r for r in sw if r["cycle"] == cycle), key=lambda r: float(r["sigma"]))
         assert [float(r["sigma"]) for r in one] == sigmas
         for c in ("R_m", "T_m", "N_m"):
             v = [float(r[c]) for r in one]
@@ -114,5 +117,5 @@ def test_study_one_cycle(tmp_path, capsys):
         "limb/hipparcos", "radius/hipparcos", "limb/paper", "radius/paper"}
     md = (tmp_path / "comparison.md").read_text()
     assert "| paper | 9.08 | 6.55 | 0.72 |" in md and "Table 5" in md
-    for png in ("sigma_rtn_all_cycles.png", "sigma_rtn_cycle15_richest.png"):
+    for png in ("sigma_rtn_all_cycles.png", f"sigma_rtn_cycle{int(cycle):02d}_richest.png"):
         assert (tmp_path / png).stat().st_size > 10_000

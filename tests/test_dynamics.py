@@ -129,7 +129,8 @@ def test_jacobian_vs_central_differences(eph, y0_eml2):
     # The finite differences integrate at rtol = atol = 1e-14 and use 100 m / 0.1 mm/s steps: with
     # 1 m steps the rounding of |r| ~ 4e5 km (1e-10 km) and of the adaptive solve (~4e-9 km) alone
     # gives ~6e-6 relative noise, which would hide the 1e-6 requirement.
-    prop = jax.jit(lambda y, q: propagate(dyn, y, T0, t1, q, rtol=1e-14, atol=1e-14).states(ts))
+    prop = jax.jit(lambda y, q: propagate(dyn, y, T0, t1, q, options=lj.SolverOptions(
+        rtol=1e-14, atol=1e-14)).states(ts))
 
     def fd(perturb, h):
         yp, qp = perturb(+h)
@@ -173,7 +174,8 @@ def test_errors(eph, y0_eml2):
     with pytest.raises(ValueError, match="one \\(6,\\) state"):
         propagate(dyn, jnp.zeros((2, 6)), T0, T0 + DAY)
     with pytest.raises(Exception, match="step budget"):
-        jax.block_until_ready(propagate(dyn, y0_eml2, T0, T0 + DAY, max_steps=3).solution.ys)
+        jax.block_until_ready(propagate(dyn, y0_eml2, T0, T0 + DAY,
+                                        options=lj.SolverOptions(max_steps=3)).solution.ys)
     with pytest.raises(Exception, match="not finite"):
         jax.block_until_ready(propagate(dyn, y0_eml2.at[0].set(jnp.nan), T0, T0 + DAY).solution.ys)
     traj = propagate(dyn, y0_eml2, T0, T0 + DAY)

@@ -1,8 +1,9 @@
 """The gradient machinery of experiments/ on the small synthetic arc (as tests/test_study.py).
 
-Independent references: central finite differences of the same function; the library's own
-smooth visibility twin (`event_visibility_smooth`) for the exclusion weight; the Poisson-sum
-closed form for the smooth window; the covariance without the dropped columns.
+Independent references: central finite differences of the same function; the library's smooth
+visibility twin at static thresholds (`event_visibility_smooth` with `VisibilityRules`) for the
+traced-threshold forms (`SmoothThresholds`, `smooth_exclusion_weight`); the Poisson-sum closed
+form for the smooth window; the covariance analysis on every column.
 """
 
 import math
@@ -16,8 +17,19 @@ import pytest
 
 import lumiojax  # noqa: F401
 from lumiojax.stations import DEFAULT_PASSES
-from lumiojax.study import OCCULTATION, ArcSensitivity, arc_jacobians, sweep_arc
-from lumiojax.visibility import VisibilityRules, event_visibility, event_visibility_smooth
+from lumiojax.study import (
+    OCCULTATION,
+    analyse_arc,
+    arc_sensitivity,
+    sweep_arc,
+)
+from lumiojax.visibility import (
+    SmoothThresholds,
+    VisibilityRules,
+    event_visibility,
+    event_visibility_smooth,
+    smooth_exclusion_weight,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
 import _common as C  # noqa: E402
@@ -26,9 +38,11 @@ RTOL_FD = 1e-4  # autodiff vs central differences (requirement)
 
 
 # -- fast: the weight functions -----------------------------------------------------------------
-def test_exclusion_weight_matches_the_library_smooth_twin():
+def test_traced_thresholds_match_the_static_smooth_twin():
     # Random event geometries: the product of the library's smooth Sun and Earth weights at a
-    # static exclusion angle equals exclusion_weight at that angle given as a traced value.
+    # static exclusion angle equals smooth_exclusion_weight at that angle given as a traced
+    # value, and so does event_visibility_smooth with the thresholds as SmoothThresholds leaves
+    # (every rule); d weight / d exclusion angle equals central differences.
     rng = np.random.default_rng(3)
     for _ in range(5):
         r_sc = rng.normal(size=3) * 4e5
@@ -41,9 +55,22 @@ def test_exclusion_weight_matches_the_library_smooth_twin():
         for excl, k in ((17.5, 10.0), (35.0, 2.0), (60.0, 0.5)):
             ref = event_visibility_smooth(r_sc, v_sc, r_moon, r_sun, r_earth, u, 3.0,
                                           VisibilityRules(exclusion_deg=excl), sharpness=k)
-            got = jax.jit(lambda e: C.exclusion_weight(g["sun_angle"][None],
-                                                       g["earth_angle"][None], e, k))(excl)
+            got = jax.jit(lambda e: smooth_exclusion_weight(g["sun_angle"][None],
+                                                            g["earth_angle"][None], e, k))(excl)
             np.testing.assert_allclose(got[0], ref["sun"] * ref["earth"], rtol=1e-12, atol=1e-300)
+
+            def twin(e, f, v, k=k):
+                return event_visibility_smooth(r_sc, v_sc, r_moon, r_sun, r_earth, u, 3.0,
+                                               thresholds=SmoothThresholds(e, f, v, k))
+
+            leaves = jax.jit(twin)(excl, 6.0, 6.0)
+            for rule in ("sun", "earth", "lit_limb", "fov", "magnitude", "visible"):
+                np.testing.assert_allclose(leaves[rule], ref[rule], rtol=1e-12, atol=1e-300)
+            d = float(jax.grad(lambda e: twin(e, 6.0, 6.0)["visible"])(excl))
+            h = 1e-5
+            fd = (float(twin(excl + h, 6.0, 6.0)["visible"])
+                  - float(twin(excl - h, 6.0, 6.0)["visible"])) / (2 * h)
+            assert abs(d - fd) <= 1e-6 * max(abs(fd), 1e-12) + 1e-12, (d, fd)
 
 
 def test_smooth_window_sums_to_the_length():
@@ -66,7 +93,11 @@ def test_error_paths():
     with pytest.raises(ValueError, match="shorter than its nominal"):
         C.extend_passes(DEFAULT_PASSES, length_s=3600.0)
     with pytest.raises(ValueError, match="sharpness must be > 0"):
-        C.exclusion_weight(np.ones(2), np.ones(2), 17.5, sharpness=0.0)
+        smooth_exclusion_weight(np.ones(2), np.ones(2), 17.5, sharpness=0.0)
+    with pytest.raises(ValueError, match="sharpness must be > 0"):
+        SmoothThresholds(sharpness=-1.0)
+    with pytest.raises(ValueError, match="must be finite"):
+        SmoothThresholds(exclusion_deg=float("nan"))
     with pytest.raises(ValueError, match="tau"):
         C.smooth_window(np.ones(2), 0.0, 1.0, tau=-1.0)
     w = C.PassWindows(np.zeros(4), np.zeros(4, int), np.array([0.0, 0.5, 1.0]), 0.0, 86400.0,
@@ -90,41 +121,34 @@ def test_monotone_violation_finds_an_increase():
 
 # -- slow: one synthetic arc with candidate rows ------------------------------------------------
 @pytest.fixture(scope="module")
-def arc(eph):
-    import warnings
-
-    from lumiojax.frames import EarthOrientation
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # EOP predictions end before the arc: extrapolated
-        eo = EarthOrientation.build(eph.t_start, eph.t_stop)
-    setup = C.Setup(eph, eo, lumiojax.load_catalog(6.0))
-    cfg = C.QUICK_CONFIG
-    plan = C.plan(setup, None, config=cfg, rules=VisibilityRules(use_sun_earth=False),
-                  passes=C.extend_passes(DEFAULT_PASSES, factor=1.5))
-    J_full = arc_jacobians(plan, eph=setup.eph, eo=setup.eo, catalog=setup.catalog, config=cfg)
-    J, dropped = C.drop_unused_columns(J_full)
-    windows = C.PassWindows.build(plan, J, DEFAULT_PASSES)
-    angles = C.event_angles(plan, setup.eph, setup.catalog)
-    return plan, J_full, J, dropped, windows, angles
+def arc(experiments_arc):
+    # tests/conftest.py: C.plan of the synthetic arc with candidate rows (passes 1.5 x nominal,
+    # no Sun/Earth exclusion) at C.QUICK_CONFIG, its Jacobians (padded like tests/test_study.py's
+    # padding check, which shares their compilation) and its pass windows.
+    return experiments_arc
 
 
 @pytest.mark.slow
-def test_dropping_unused_columns_changes_nothing(arc):
-    _, J_full, J, dropped, _, _ = arc
+def test_unseen_consider_columns_are_left_out_exactly(arc):
+    # ArcSensitivity leaves out the consider columns no row sees (stations without a pass,
+    # their media); the σ equals the covariance analysis on every column, and its gradient is
+    # finite (with those zero columns in, the QR derivative would be NaN).
+    _, J, cfg, _, _ = arc
+    model = arc_sensitivity(J, cfg)
+    dropped = C.unseen_consider(model, J, cfg)
     assert dropped and all(n.split(".")[0] in ("station", "trop_dry", "trop_wet", "iono_day",
                                                "iono_night") for n in dropped)
-    a = np.asarray(ArcSensitivity(J_full)(1.0, 0.1))
-    b = np.asarray(ArcSensitivity(J)(1.0, 0.1))
-    np.testing.assert_allclose(b, a, rtol=1e-10)
-    g = jax.grad(lambda x: ArcSensitivity(J)(jnp.exp(x), 0.1)[1])(0.0)
+    a = np.asarray(analyse_arc(J, cfg).average)[1, :3]
+    np.testing.assert_allclose(np.asarray(model(1.0, 0.1)), a, rtol=1e-8)
+    qr = arc_sensitivity(J, cfg, method="qr")
+    g = jax.grad(lambda x: qr(jnp.exp(x), 0.1)[1])(0.0)
     assert np.isfinite(g)
 
 
 @pytest.mark.slow
 def test_gradients_match_central_differences(arc):
-    _, _, J, _, windows, angles = arc
-    m = C.SmoothArc(J, windows, angles, tau=120.0, sharpness=10.0)
+    _, J, cfg, windows, angles = arc
+    m = C.SmoothArc(J, cfg, windows, angles, tau=120.0, sharpness=10.0)
     # An exclusion angle with an event 0.3 deg inside it, so that its derivative is not ~0.
     lowest = np.degrees(np.minimum(angles["sun_angle"], angles["earth_angle"]).min())
     x0 = np.array([0.0, math.log(0.1), 3 * 3600.0, 2 * 3600.0, 3 * 3600.0, lowest + 0.3])
@@ -142,7 +166,7 @@ def test_gradients_match_central_differences(arc):
 def test_hard_windows_and_nominal_weights(arc):
     # 0/1 windows of the planned lengths keep every candidate row; at the nominal lengths they
     # keep exactly the nominal number of samples (3 h + 2 h + 3 h of 60-s counts).
-    _, _, J, _, windows, _ = arc
+    _, J, _, windows, _ = arc
     w = C.hard_row_weight(windows, windows.planned_length)
     assert np.all(w[windows.pass_index >= 0] == 1.0)
     w_nom = C.hard_row_weight(windows, [p[1] for p in DEFAULT_PASSES])
@@ -155,21 +179,22 @@ def test_heatmap_sweep_is_monotone(arc):
     # The formal σ can only fall as a noise sigma falls (information only grows): checked on the
     # heat map's whole range. The consider σ need not (more weight on rows whose errors carry
     # consider parameters maps more of them into the state; heatmap.py finds small increases
-    # at ≲ 0.03 s and a few metres on cycle 12): checked over the paper's range.
-    _, J_full, _, _, _, _ = arc
+    # at noise ≲ 0.22 s and shape sigma ≲ 6 m on cycle 12): checked over the paper's range.
+    _, J_full, cfg, _, _ = arc
+    formal_model = arc_sensitivity(C.without_consider(J_full, cfg), cfg)
     noise, shape = np.geomspace(0.01, 30.0, 5), np.geomspace(0.001, 3.0, 5)
     TT, SS = np.meshgrid(noise, shape, indexing="ij")
-    formal = sweep_arc(C.without_consider(J_full), TT.ravel(), SS.ravel()).reshape(5, 5, 3)
+    formal = sweep_arc(formal_model, TT.ravel(), SS.ravel()).reshape(5, 5, 3)
     noise_p, shape_p = np.geomspace(0.1, 10.0, 4), np.geomspace(0.01, 1.0, 4)
     TP, SP = np.meshgrid(noise_p, shape_p, indexing="ij")
-    consider = sweep_arc(J_full, TP.ravel(), SP.ravel()).reshape(4, 4, 3)
+    consider = sweep_arc(arc_sensitivity(J_full, cfg), TP.ravel(), SP.ravel()).reshape(4, 4, 3)
     for k in range(3):
         up_f, up_c = C.monotone_violation(formal[:, :, k]), C.monotone_violation(consider[:, :, k])
         print(f"component {k}: largest increase as a sigma decreases: formal {up_f} km, "
               f"consider (paper's range) {up_c} km")
         assert max(up_f) <= 1e-12 and max(up_c) <= 1e-12
     # the consider σ is never below the formal one; the occultations matter on this arc
-    formal_p = sweep_arc(C.without_consider(J_full), TP.ravel(), SP.ravel()).reshape(4, 4, 3)
+    formal_p = sweep_arc(formal_model, TP.ravel(), SP.ravel()).reshape(4, 4, 3)
     assert np.all(consider >= formal_p * (1 - 1e-9))
     assert np.all(formal[0, 0] < 0.9 * formal[-1, -1])
     assert int(np.sum((J_full.kind == OCCULTATION) & J_full.mask)) > 0

@@ -29,7 +29,7 @@ from lumiojax.constants import DAY, JD_J2000
 from lumiojax.dynamics import Dynamics
 from lumiojax.ephemeris import Ephemeris, default_kernel_path
 from lumiojax.frames import EarthOrientation, EOPExtrapolationWarning
-from lumiojax.propagation import propagate_states
+from lumiojax.propagation import SolverOptions, propagate_states
 from lumiojax.trajectory.arcs import sun_phase_angle
 from lumiojax.trajectory.external import (
     ExternalReference,
@@ -118,7 +118,8 @@ def propagate():
     # One compilation for every reference propagation of the module (tolerances as arrays).
     @eqx.filter_jit
     def run(dyn, y0, t0, ts, params, tol):
-        return propagate_states(dyn, y0, t0, ts, params, rtol=tol, atol=tol, max_steps=16384)
+        return propagate_states(dyn, y0, t0, ts, params,
+                                options=SolverOptions(rtol=tol, atol=tol, max_steps=16384))
 
     return lambda dyn, y0, t0, ts, params, tol: np.asarray(run(
         dyn, jnp.asarray(y0), jnp.asarray(t0), jnp.asarray(ts), params, jnp.asarray(tol)))
@@ -476,7 +477,7 @@ def test_fit_closed_loop_recovers_truth(lumio_ref, lumio_table, arc, propagate):
     truth = StateTable(ts, propagate(dyn, y_true, t0, ts, params, 1e-13), "closed loop", {})
     guess = y_true + np.r_[1.0, -1.0, 1.0, 1e-3, 1e-3, -1e-3] / np.sqrt(3)
     fit = fit_arc(truth, t0, t1, dynamics=dyn, y0_guess=guess, capacity=lumio_ref.capacity,
-                  rtol=1e-12, atol=1e-12)
+                  options=SolverOptions(rtol=1e-12, atol=1e-12, max_steps=16384))
     print("\nclosed loop:", fit.summary())
     dr = np.linalg.norm(fit.y0[:3] - y_true[:3])
     dv = np.linalg.norm(fit.y0[3:] - y_true[3:])

@@ -37,11 +37,7 @@ AU = 149_597_870.7
 
 
 # -- fixtures ------------------------------------------------------------------------------------
-@pytest.fixture(scope="session")
-def catalog():
-    return load_catalog(6.0)
-
-
+# `catalog` (V < 6) and `eph` are tests/conftest.py's session fixtures.
 @pytest.fixture(scope="session")
 def eml2(eph):
     """A 15-day point-mass arc from a state at the L2 distance co-rotating with the Moon."""
@@ -303,9 +299,10 @@ def test_event_time_derivatives_vs_finite_differences(eml2, eml2_events, catalog
         # Widen the reference bracket so perturbed roots stay inside it.
         return occ.occultation_time(traj, eph, star, p["moon_radius"], lo - 30.0, hi + 30.0)
 
-    h_t = jax.jit(lambda x: h(x).t - lo)
+    h_jit = jax.jit(h)  # one compilation for the nominal solve and every difference
+    h_t = lambda x: float(h_jit(x).t) - lo  # noqa: E731
     jac = np.asarray(jax.jit(jax.jacfwd(lambda x: h(x).t))(flat0))
-    res0 = jax.jit(h)(flat0)
+    res0 = h_jit(flat0)
     assert bool(res0.valid) and abs(float(res0.t) - a["t"][i]) < 1e-4
     from lumiojax.propagation import flatten_names
 
@@ -316,7 +313,7 @@ def test_event_time_derivatives_vs_finite_differences(eml2, eml2_events, catalog
         # well inside the linear regime (a few hundred metres across a 1737 km disc).
         step = 2.0 / abs(jac[j])
         e = jnp.zeros_like(flat0).at[j].set(step)
-        fd = (float(h_t(flat0 + e)) - float(h_t(flat0 - e))) / (2 * step)
+        fd = (h_t(flat0 + e) - h_t(flat0 - e)) / (2 * step)
         rel = abs(jac[j] - fd) / abs(fd)
         worst = max(worst, rel)
         print(f"  dt*/d{name:12s}: IFT {jac[j]: .9e}  FD {fd: .9e}  rel {rel:.2e}")
@@ -394,6 +391,28 @@ def test_capacity_overflow_is_reported(eml2, eml2_events, catalog, eph):
     assert not bool(full.overflow)
     # The earliest events are kept, and they are the full search's first 64.
     np.testing.assert_array_equal(np.asarray(ev.t)[np.asarray(ev.mask)], np.asarray(full.t)[:64])
+
+
+@pytest.mark.slow
+def test_an_arc_of_equal_length_reuses_the_compiled_search(eml2, eml2_events, catalog, eph):
+    # The search's stages take every arc-dependent value as an array, so a second 15-day arc
+    # (a day later) runs the compiled speed scan, coarse screen, flat geometry and refinement
+    # of the first (counted by eqx.debug.assert_max_traces); only the candidate buckets may
+    # take new shapes.
+    from lumiojax.compiled import trace_counts
+    from lumiojax.propagation import propagate
+
+    t0, t1 = eml2["t0"] + 86400.0, eml2["t1"] + 86400.0
+    traj = propagate(eml2["dyn"], eml2["traj"].state(t0), t0, t1)
+    before = trace_counts()
+    ev = occ.find_events(traj, catalog, eph, t0, t1)
+    after = trace_counts()
+    stages = ("occultation.speed_scan", "occultation.coarse_flags", "occultation.flat_geometry",
+              "occultation.refine")
+    print(f"\ntraces before/after: { {k: (before[k], after[k]) for k in stages} }; "
+          f"{int(ev.count)} events")
+    assert int(ev.count) > 0
+    assert all(after[k] == before[k] for k in stages), (before, after)
 
 
 # -- ground site vs astropy ----------------------------------------------------------------------

@@ -23,7 +23,7 @@ _SCRIPT = textwrap.dedent(
     from lumiojax.parallel import sharded_map
     from lumiojax.estimation import montecarlo as mc
     from lumiojax.estimation.parameters import lumio_table3
-    from lumiojax.study import ArcJacobians, OCCULTATION, sweep_arc
+    from lumiojax.estimation import OCCULTATION, Jacobians, sweep_arc
 
     assert len(jax.devices()) == 2, jax.devices()
 
@@ -63,12 +63,11 @@ _SCRIPT = textwrap.dedent(
     r = np.array([4e5, 5e4, 1e4]); v = np.array([-0.1, 1.0, 0.05])
     states = np.tile(np.concatenate([r, v]), (n_grid, 1))
     phi = rng.normal(size=(n_grid, 6, len(dyn)))
-    J = ArcJacobians(H, names, sig, kind, np.ones(kind.size, bool),
-                     np.where(kind == OCCULTATION, 0.5, 1.0), phi, dyn, ts, states,
-                     np.array([101, 202]), ps, 3, stations, np.full((2, 2), 5e-9))
+    J = Jacobians(H, names, kind, np.ones(kind.size, bool),
+                  np.where(kind == OCCULTATION, 0.5, 1.0), phi, dyn, ts, states)
     st, ss = np.geomspace(0.05, 20.0, 11), np.geomspace(0.005, 2.0, 11)
-    s2 = sweep_arc(J, st, ss, shard=True)
-    s1 = sweep_arc(J, st, ss, shard=False)
+    s2 = sweep_arc(J, st, ss, parameters=ps, sigma_obs=sig, shard=True)
+    s1 = sweep_arc(J, st, ss, parameters=ps, sigma_obs=sig, shard=False)
     assert s2.shape == (11, 3) and np.all(np.isfinite(s2))
     np.testing.assert_allclose(s2, s1, rtol=1e-10)
     print("OK", float(np.max(np.abs(s2 / s1 - 1))))

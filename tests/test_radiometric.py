@@ -279,9 +279,10 @@ def test_media_partials_are_mapping_functions(full_model, p0, ref, samples):
               f"d z_wet {mw[1]:.4f}, iono ({'day' if day else 'night'}) {iono:.4f}")
 
 
-def test_ionosphere_reference_band_and_doppler_media(ctx, p0, samples):
+def test_ionosphere_reference_band_and_doppler_media(ctx, p0, samples, full_model):
     """The reference frequency scales the ionosphere partials by (f_b/f_a)² on every leg, and
-    Doppler without media has no media partials (one compile for both settings)."""
+    Doppler without media has no media partials. The S-band, media-in-Doppler Jacobian is
+    `full_model`'s (the defaults: its compiled function is reused)."""
     ts, ss = samples
     media = ("trop_dry", "trop_wet", "iono_day", "iono_night")
 
@@ -294,7 +295,9 @@ def test_ionosphere_reference_band_and_doppler_media(ctx, p0, samples):
 
         return jax.jit(jax.jacfwd(f))(p0)
 
-    J_s, J_x = jac(md.S_BAND_REFERENCE_HZ, True), jac(md.X_BAND_REFERENCE_HZ, False)
+    # full_model = range_2way / doppler_2way at their defaults: S-band reference, media on.
+    assert md.IONO_REFERENCE_HZ == md.S_BAND_REFERENCE_HZ
+    J_s, J_x = full_model[1](p0), jac(md.X_BAND_REFERENCE_HZ, False)
     scale = (8.4e9 / 2.295e9) ** 2  # an X-band zenith delay is (f_S/f_X)² of the S-band one
     for k in ("iono_day", "iono_night"):
         np.testing.assert_allclose(np.asarray(J_x[k])[:, 0], scale * np.asarray(J_s[k])[:, 0],

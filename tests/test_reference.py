@@ -22,7 +22,7 @@ import pytest
 
 import lumiojax  # noqa: F401  (float64)
 from lumiojax.constants import DAY
-from lumiojax.propagation import propagate
+from lumiojax.propagation import SolverOptions, propagate
 from lumiojax.trajectory import reference as refmod
 from lumiojax.trajectory.reference import (
     ReferenceTrajectory,
@@ -75,16 +75,33 @@ def _l2_distance(ts, states):
     return np.linalg.norm(states[:, :3] - l2, axis=1), gamma, ell
 
 
-def _check_continuity(ref, dyn):
-    # Re-propagate every segment from its patch state with `propagate` (dense diffrax solve).
+#: Segments of the packaged 18-month reference re-propagated by `test_packaged_reference`: a
+#: deterministic subset (the first, the last and an even spread between them), not all of them
+#: (each is a 20x20 propagation; the 30-day reference's are all checked, and the generation test
+#: `test_full_period_reference` checks every one).
+SAMPLED_SEGMENTS = 16
+
+
+def _sampled_segments(n_segments: int, k: int = SAMPLED_SEGMENTS) -> np.ndarray:
+    """Indices of `k` segments of `n_segments`: 0, n - 1 and evenly spaced between."""
+    return np.unique(np.linspace(0, n_segments - 1, min(k, n_segments)).round().astype(int))
+
+
+def _check_continuity(ref, dyn, segments=None):
+    # Re-propagate each segment (every one, or the indices `segments`) from its patch state with
+    # `propagate` (dense diffrax solve).
     cfg = ref.config
     step = jax.jit(
-        lambda y, a, b: propagate(dyn, y, a, b, rtol=cfg["rtol"], atol=cfg["atol"], max_steps=4096)
+        lambda y, a, b: propagate(
+            dyn, y, a, b, options=SolverOptions(rtol=cfg["rtol"], atol=cfg["atol"], max_steps=4096)
+        )
         .state(b)
     )
     pe, ps = np.asarray(ref.patch_epochs), np.asarray(ref.patch_states)
-    ends = np.array([np.asarray(step(ps[k], pe[k], pe[k + 1])) for k in range(pe.size - 1)])
-    d = ends - ps[1:]
+    ks = np.arange(pe.size - 1) if segments is None else np.asarray(segments)
+    assert ks.size and ks.min() >= 0 and ks.max() < pe.size - 1
+    ends = np.array([np.asarray(step(ps[k], pe[k], pe[k + 1])) for k in ks])
+    d = ends - ps[ks + 1]
     return np.linalg.norm(d[:, :3], axis=1).max(), np.linalg.norm(d[:, 3:], axis=1).max()
 
 
@@ -268,14 +285,15 @@ def test_error_paths(short_ref, tmp_path):
         ReferenceTrajectory.load(tmp_path / "bad.npz")
 
 
-def _check_full_period(ref, elapsed):
+def _check_full_period(ref, elapsed, segments=None):
     md = ref.metadata
-    dr, dv = _check_continuity(ref, ref.dynamics())
+    dr, dv = _check_continuity(ref, ref.dynamics(), segments)
     dist, _, _ = _l2_distance(np.asarray(ref.epochs), np.asarray(ref.states))
     durations = [round(c.duration_days, 2) for c in ref.cycles]
     print(
         f"\nfull reference ({elapsed:.0f} s incl. cache; generation {md['timings_s']}): "
         f"{md['patches']} patches, GN steps {md['gauss_newton_steps']}; re-propagated defects "
+        f"({'all' if segments is None else len(segments)} segments) "
         f"{dr * 1e3:.2e} m, {dv * 1e6:.2e} mm/s; distance to L2 {dist.min():.0f}-{dist.max():.0f} "
         f"km; {len(ref.cycles)} science cycles (paper: about 22), durations {durations}, short "
         f"{[c.number for c in ref.cycles if c.short]}"
@@ -291,8 +309,9 @@ def _check_full_period(ref, elapsed):
 @pytest.mark.slow
 def test_packaged_reference(tmp_path, monkeypatch):
     # The shipped default product: found without generating anything, for the default
-    # configuration only, and still continuous in *today's* force model (every patch
-    # re-propagated), a quasi-halo over the whole period, with the science-cycle rule holding.
+    # configuration only, and still continuous in *today's* force model (`SAMPLED_SEGMENTS`
+    # patches re-propagated: the first, the last and an even spread), a quasi-halo over the
+    # whole period, with the science-cycle rule holding.
     import time
 
     def no_generate(cfg, progress=True):
@@ -304,7 +323,9 @@ def test_packaged_reference(tmp_path, monkeypatch):
     elapsed = time.perf_counter() - tic
     assert elapsed < 5.0
     assert ref.config == json.loads(json.dumps(refmod._full_config(None), sort_keys=True))
-    _check_full_period(ref, elapsed)
+    segments = _sampled_segments(np.asarray(ref.patch_epochs).size - 1)
+    assert segments[0] == 0 and segments[-1] == np.asarray(ref.patch_epochs).size - 2
+    _check_full_period(ref, elapsed, segments)
     # Any other configuration does not take it.
     with pytest.raises(AssertionError, match="packaged reference"):
         reference_trajectory({"min_gap_days": 1.0}, cache_dir=tmp_path, progress=False)

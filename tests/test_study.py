@@ -2,22 +2,20 @@
 
 import numpy as np
 import pytest
+from conftest import QUICK, WIDE_EXTRA_BATCHES
 
-import lumiojax as lj
-from lumiojax.frames import EarthOrientation
+from lumiojax.compiled import trace_counts
 from lumiojax.study import (
     OCCULTATION,
-    ArcPadding,
     StudyConfig,
-    _measurement_names,
     analyse_arc,
-    arc_jacobians,
+    arc_noise,
+    arc_parameters,
+    arc_sensitivity,
     choose_quick_cycles,
-    plan_arc,
     sweep_arc,
 )
-
-T0 = lj.time.tdb("2028-01-01T00:00:00")
+from lumiojax.study.jacobians import _measurement_jacobian, _measurement_names
 
 
 def test_config_errors():
@@ -35,27 +33,20 @@ def test_measurement_names_follow_the_estimation_scheme():
     assert got == ["station.KOUROU[2]", "trop_wet.CEBREROS", "iono_night.KOUROU", "eop.ut1"]
 
 
-_CFG = StudyConfig(degree_earth=2, degree_moon=4, grid_step_s=1800.0)
+_CFG = QUICK
 
 
 @pytest.fixture(scope="module")
-def tables(eph):
-    return EarthOrientation.build(eph.t_start, eph.t_stop), lj.load_catalog(6.0)
+def tables(earth_orientation, catalog):
+    return earth_orientation, catalog
 
 
 @pytest.fixture(scope="module")
-def arc(eph, tables):
-    eo, cat = tables
-    # A state 40,000 km out of the Earth–Moon line at the L2 distance: the Earth stays clear of
-    # the camera boresight, so occultations are visible.
-    m = np.asarray(eph.state("moon", T0, "earth"))
-    k = 1.0 + 61_350.0 / np.linalg.norm(m[:3])
-    y0 = k * m
-    n = np.cross(m[:3], m[3:])
-    y0[:3] += 40_000.0 * n / np.linalg.norm(n)
-    cfg = _CFG
-    plan = plan_arc(1, T0, T0 + 3 * 86400.0, y0, eph=eph, eo=eo, catalog=cat, config=cfg)
-    return plan, arc_jacobians(plan, eph=eph, eo=eo, catalog=cat, config=cfg)
+def arc(study_arc):
+    # The synthetic arc (tests/conftest.py): a state 40,000 km out of the Earth–Moon line at the
+    # L2 distance, so the Earth stays clear of the camera boresight and occultations are
+    # visible; padded as `lumiojax study` pads its cycles (one compilation with tests/test_cli.py).
+    return study_arc
 
 
 @pytest.mark.slow
@@ -77,40 +68,63 @@ def test_arc_structure_and_scenarios(arc):
     # An event time moves by ~1/|dE/dt| s per km of Moon radius (IFT: dt/dξ = 1/(dE/dt)).
     r = J.names.index("moon_radius")
     np.testing.assert_allclose(J.H[occ, r], 1.0 / J.dEdt[occ], rtol=1e-9)
-    res = analyse_arc(J)
+    # The Jacobians carry no sigma: noise and a priori sigmas come with the configuration.
+    assert not {"sigma_obs", "parameters"} & set(vars(J))
+    res = analyse_arc(J, _CFG)
     rad, both = np.asarray(res.average)[:, :3]
     print(f"arc-average sigma R/T/N [m]: radiometric {rad * 1e3}, +occultations {both * 1e3}")
     assert np.all(both <= rad * (1 + 1e-9))
 
 
 @pytest.mark.slow
-def test_padding_changes_nothing(arc, tables):
+def test_padding_changes_nothing_and_arcs_share_one_compilation(study_arc_unpadded, padded_arc,
+                                                                arc, arc_tools, wide_padding):
     # Padding (more stochastic batches than the arc needs, more tracking rows, event slots and
     # grid epochs: what lets every arc of a study share one compilation) leaves the real rows of
-    # H and the covariance as an unpadded computation gives them.
-    plan, J = arc
-    eph, (eo, cat), cfg = plan.dynamics.ephemeris, tables, _CFG
+    # H and the covariance as an unpadded computation gives them. The padded batches carry no
+    # column (a mask over the parameter pytree, not their names). `padded_arc` (conftest) is the
+    # same plan with 4 more batches and `wide_padding` (>= 64 more tracking rows, >= 32 more
+    # event slots, >= 7 more grid epochs); `arc` is padded as the command line pads its cycles.
+    plan, J = study_arc_unpadded
+    plan_p, Jp = padded_arc
+    cfg, pad = _CFG, wide_padding
     need = plan.dynamics.stochastic_edges.size - 1
-    plan_p = plan_arc(1, plan.t0, plan.t1, plan.y0, eph=eph, eo=eo, catalog=cat, config=cfg,
-                      n_batches=need + 4)
-    base = ArcPadding.for_plans([plan_p], cfg)
-    pad = ArcPadding(base.n_tracking + 64, base.n_events + 32, base.n_grid + 7)
-    Jp = arc_jacobians(plan_p, eph=eph, eo=eo, catalog=cat, config=cfg, padding=pad)
+    assert plan_p.dynamics.stochastic_edges.size - 1 == need + WIDE_EXTRA_BATCHES
+    n_tr, n_ev = int(np.sum(J.kind == 0)), int(np.sum(J.kind == OCCULTATION))
+    assert pad.n_tracking - n_tr >= 64 and pad.n_events - n_ev >= 32
+    assert pad.n_grid >= J.grid_ts.size + 7
     assert Jp.names == J.names
-    assert Jp.H.shape[0] == J.H.shape[0] + 2 * 64 + 32
-    for kind in (0, 1, OCCULTATION):
-        a = J.H[(J.kind == kind) & J.mask]
-        b = Jp.H[(Jp.kind == kind) & Jp.mask]
-        np.testing.assert_allclose(b, a, rtol=1e-7, atol=1e-9 * np.abs(a).max())
-    np.testing.assert_allclose(np.asarray(analyse_arc(Jp).average),
-                               np.asarray(analyse_arc(J).average), rtol=1e-7)
+    assert Jp.H.shape[0] == J.H.shape[0] + 2 * (pad.n_tracking - n_tr) + (pad.n_events - n_ev)
+    for Jq in (Jp, arc[1]):
+        assert Jq.names == J.names
+        for kind in (0, 1, OCCULTATION):
+            a = J.H[(J.kind == kind) & J.mask]
+            b = Jq.H[(Jq.kind == kind) & Jq.mask]
+            np.testing.assert_allclose(b, a, rtol=1e-7, atol=1e-9 * np.abs(a).max())
+        np.testing.assert_allclose(np.asarray(analyse_arc(Jq, cfg).average),
+                                   np.asarray(analyse_arc(J, cfg).average), rtol=1e-7)
+    # A second arc (a day later, as long) with the same batch count and padding: every compiled
+    # stage of plan_arc and arc_jacobians is reused (eqx.debug.assert_max_traces counts).
+    plan_fn, jacobians_fn = arc_tools
+    before = trace_counts()
+    plan_2 = plan_fn(2, plan.t0 + 86400.0, plan.t1 + 86400.0, np.asarray(
+        plan_p.trajectory.state(plan.t0 + 86400.0)), n_batches=need + WIDE_EXTRA_BATCHES)
+    J2 = jacobians_fn(plan_2, pad)
+    assert J2.H.shape[0] == Jp.H.shape[0]  # same padded rows (columns: its own stars)
+    after = trace_counts()
+    stages = ("study.propagate_arc", "study.visibility", "study.dynamical_jacobian",
+              "study.measurement_jacobian")
+    print(f"\ntraces before/after the second arc: "
+          f"{ {k: (before[k], after[k]) for k in stages} }")
+    assert all(after[k] == before[k] for k in stages), (before, after)
 
 
 @pytest.mark.slow
 def test_sweeps_are_monotone(arc):
     _, J = arc
-    noise = sweep_arc(J, np.array([10.0, 1.0, 0.1]), np.full(3, 0.1))
-    shape = sweep_arc(J, np.full(3, 1.0), np.array([1.0, 0.1, 0.01]))
+    model = arc_sensitivity(J, _CFG)
+    noise = sweep_arc(model, np.array([10.0, 1.0, 0.1]), np.full(3, 0.1))
+    shape = sweep_arc(model, np.full(3, 1.0), np.array([1.0, 0.1, 0.01]))
     for s in (noise, shape):
         assert np.all(np.diff(s, axis=0) <= 1e-12), s
 
@@ -134,17 +148,20 @@ def test_sensitivity_model_value_and_gradient(arc):
     # covariance_analysis with its own column selection); its gradients w.r.t. the log noise and
     # log shape sigma are finite and equal central differences (the arc does not use every
     # station: unused consider columns must not turn the QR derivative into NaN).
+    import dataclasses
     import math
 
     import jax
     import jax.numpy as jnp
 
-    from lumiojax.study import ArcSensitivity
-
     _, J = arc
-    model = ArcSensitivity(J)
+    model = arc_sensitivity(J, _CFG)
     np.testing.assert_allclose(np.asarray(model(1.0, 0.1)),
-                               np.asarray(analyse_arc(J).average)[1, :3], rtol=1e-8)
+                               np.asarray(analyse_arc(J, _CFG).average)[1, :3], rtol=1e-8)
+    # Another noise setting of the same arc reuses the compiled covariance analysis.
+    before = trace_counts()["estimation.covariance_analysis"]
+    analyse_arc(J, dataclasses.replace(_CFG, occultation_sigma_s=3.0, doppler_sigma_km_s=5e-8))
+    assert trace_counts()["estimation.covariance_analysis"] == before
     f = jax.jit(lambda a, b: model(jnp.exp(a), jnp.exp(b))[1:])
     x = (0.0, math.log(0.1))
     g = np.asarray(jax.jacfwd(lambda v: f(v[0], v[1]))(jnp.asarray(x)))
@@ -167,23 +184,27 @@ def test_media_config_errors():
 
 @pytest.mark.slow
 def test_with_media_equals_recomputed_measurement_jacobian(arc, tables):
-    """`with_media` (column scaling, zeroed Doppler media rows, Doppler sigma) against the
+    """`with_media` (column scaling, zeroed Doppler media rows) against the
     measurement-parameter Jacobian recomputed with the other media model: the measurement pass
-    evaluated directly with the ionosphere at X-band and no media in Doppler."""
+    evaluated directly with the ionosphere at X-band and no media in Doppler. The Doppler sigma
+    is a covariance setting (`arc_noise`), not part of the Jacobians."""
+    import dataclasses
+
     import jax.numpy as jnp
 
     from lumiojax import constants
     from lumiojax.measurements.range import default_params
     from lumiojax.stations import DOPPLER, ESTRACK
-    from lumiojax.study import _measurement_jacobian, with_media
+    from lumiojax.study import with_media
 
     plan, J = arc
     eo, _ = tables
     eph = plan.dynamics.ephemeris
-    Jx = with_media(J, iono_reference_hz=8.4e9, doppler_media="none", doppler_sigma_km_s=5e-8)
+    Jx = with_media(J, iono_reference_hz=8.4e9, doppler_media="none")
     assert (Jx.iono_reference_hz, Jx.doppler_media) == (8.4e9, "none")
-    assert np.all(Jx.sigma_obs[J.kind == DOPPLER] == 5e-8)
-    assert np.all(Jx.sigma_obs[J.kind != DOPPLER] == J.sigma_obs[J.kind != DOPPLER])
+    sig = arc_noise(Jx, dataclasses.replace(_CFG, doppler_sigma_km_s=5e-8))
+    assert np.all(sig[J.kind == DOPPLER] == 5e-8)
+    assert np.all(sig[J.kind != DOPPLER] == arc_noise(J, _CFG)[J.kind != DOPPLER])
     # Recompute pass 2 (its radiometric rows) with the other media model.
     sch = plan.schedule
     stations = tuple(ESTRACK[n] for n in sch.stations)
@@ -199,7 +220,6 @@ def test_with_media_equals_recomputed_measurement_jacobian(arc, tables):
     H2 = np.asarray(_measurement_jacobian(plan.trajectory, free, arc_rows, eph, eo, stations,
                                           (8.4e9, False)))
     from lumiojax.propagation import flatten_names
-    from lumiojax.study import _measurement_names
 
     names = _measurement_names(flatten_names(pm), tuple(sch.stations))
     rows = np.concatenate([np.flatnonzero((J.kind == 0) & J.mask),
@@ -218,7 +238,7 @@ def test_with_media_equals_recomputed_measurement_jacobian(arc, tables):
     with pytest.raises(ValueError, match="recompute"):
         with_media(Jx, doppler_media="rate")
     with pytest.raises(ValueError, match="doppler_sigma_km_s"):
-        with_media(J, doppler_sigma_km_s=-1.0)
+        arc_noise(J, dataclasses.replace(_CFG, doppler_sigma_km_s=-1.0))
 
 
 @pytest.mark.slow
@@ -226,14 +246,13 @@ def test_consider_budget_adds_up_and_matches_removing_each_group(arc):
     """Formal + group variances = the consider variance of `analyse_arc`; and each group's
     variance equals what the consider variance loses when that group alone is set to
     'ignore' and the covariance recomputed (an independent path: a new batch solve)."""
-    import dataclasses
 
-    from lumiojax.estimation.mapping import CONSIDER_GROUPS
+    from lumiojax.estimation.mapping import CONSIDER_GROUPS, covariance_analysis
     from lumiojax.study import budget_arc
 
     _, J = arc
-    res = analyse_arc(J)
-    b = budget_arc(J, res)
+    res = analyse_arc(J, _CFG)
+    b = budget_arc(J, _CFG, res)
     sig = np.asarray(res.sigma_rtn)[:, :, :3]
     total = np.asarray(b.formal_var) + np.asarray(b.group_var).sum(axis=1)
     np.testing.assert_allclose(np.sqrt(total), sig, rtol=1e-9, atol=1e-12)
@@ -246,10 +265,10 @@ def test_consider_budget_adds_up_and_matches_removing_each_group(arc):
     prefixes = dict(CONSIDER_GROUPS)
     checked = []
     for g, name in enumerate(b.groups):
-        ps = J.parameters
+        ps = arc_parameters(J, _CFG)
         for pre in prefixes[name]:
             ps = ps.with_role(pre + "*", "ignore")
-        r2 = analyse_arc(dataclasses.replace(J, parameters=ps))
+        r2 = covariance_analysis(J, ps, arc_noise(J, _CFG), unknown="ignore")
         lost = sig**2 - np.asarray(r2.sigma_rtn)[:, :, :3] ** 2
         np.testing.assert_allclose(lost, np.asarray(b.group_var)[:, g], rtol=1e-6,
                                    atol=1e-9 * (sig**2).max())

@@ -3,22 +3,32 @@
 Everything works on Jacobians (``H = jax.jacfwd(h)(p)``, ``Φ(t) = ∂x(t)/∂p``) and plain arrays of
 sigmas and masks, so a sweep over noise or a priori sigmas is ``jax.vmap`` on stored Jacobians.
 
+- `jacobians`: `Jacobians`, the sigma-free container of one arc's linearisation (H, names, row
+  kinds and mask, dE/dt, Φ(t) on the grid) that `covariance_analysis`, `ArcSensitivity` and
+  `sweep_arc` take; `row_sigmas`.
 - `parameters`: `Parameter`, `ParameterSet` (names, roles, scopes, a priori sigmas), `lumio_table3`.
+- `linalg`: the linear algebra the covariance paths share (scaled information, Cholesky inverse,
+  triangular solves).
 - `batch`: `batch_covariance` (QR and normal-equation forms), `batch_least_squares`,
   `gram_blocks`/`covariance_from_gram` (fast sweeps), `limb_timing_sigma`,
   `multi_arc_covariance`.
 - `consider`: the consider-covariance algebra.
 - `mapping`: `map_covariance`, `rtn_covariance`, `rtn_sigma`, `arc_average` and the entry point
   `covariance_analysis`.
+- `sensitivity`: `ArcSensitivity` (one arc's consider σ as a differentiable function of the
+  timing noise and Moon-shape sigma, four covariance paths) and `sweep_arc`.
 - `montecarlo`: `estimate` (optimistix Gauss–Newton / Levenberg–Marquardt), `monte_carlo`, NEES.
 """
 
 from . import (
     batch as batch,
     consider as consider,
+    jacobians as jacobians,
+    linalg as linalg,
     mapping as mapping,
     montecarlo as montecarlo,
     parameters as parameters,
+    sensitivity as sensitivity,
 )
 from .batch import (
     BatchCovariance as BatchCovariance,
@@ -32,6 +42,11 @@ from .batch import (
     multi_arc_covariance as multi_arc_covariance,
 )
 from .consider import consider_covariance as consider_covariance
+from .jacobians import (
+    OCCULTATION as OCCULTATION,
+    Jacobians as Jacobians,
+    row_sigmas as row_sigmas,
+)
 from .mapping import (
     ConsiderBudget as ConsiderBudget,
     CovarianceResult as CovarianceResult,
@@ -53,4 +68,9 @@ from .parameters import (
     Parameter as Parameter,
     ParameterSet as ParameterSet,
     lumio_table3 as lumio_table3,
+)
+from .sensitivity import (
+    METHODS as METHODS,
+    ArcSensitivity as ArcSensitivity,
+    sweep_arc as sweep_arc,
 )

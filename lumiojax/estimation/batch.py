@@ -41,12 +41,12 @@ from collections.abc import Sequence
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import lineax as lx
 import numpy as np
 import optimistix as optx
 
 from .._types import Array, ArrayLike, Float
+from .linalg import assemble_covariance, chol_inv, inv_spd_cholesky, scaled_covariance
 
 __all__ = [
     "BatchCovariance",
@@ -151,7 +151,8 @@ def whiten(
     r"""Rows of `H` divided by their sigma; masked rows set to exactly zero (never NaN).
 
     Unmasked rows with $\sigma \le 0$ or a non-finite sigma raise (under jit too):
-    a zero sigma is an infinitely precise observation, which least squares cannot weigh.
+    a zero sigma is an infinitely precise observation, which least squares cannot weigh. So do
+    unmasked rows of `H` with a NaN or infinite entry (they would make the covariance NaN).
 
     **Arguments:**
 
@@ -170,6 +171,12 @@ def whiten(
         "noise sigma must be positive and finite for every unmasked measurement row; give the "
         "standard deviation in the observable's units, or mask the row out",
     )
+    H = eqx.error_if(
+        H,
+        jnp.any(on[:, None] & ~jnp.isfinite(H)),
+        "H has a NaN or infinite entry in an unmasked row (a partial that failed: check the "
+        "observable and its parameters at that row's epoch, or mask the row out)",
+    )
     w = jnp.where(on, 1.0 / jnp.where(on, sigma_obs, 1.0), 0.0)
     # where() rather than a product: padded rows may hold NaN/inf, and 0 * NaN is NaN.
     return jnp.where(on[:, None], H * w[:, None], 0.0)
@@ -183,57 +190,6 @@ def _check_apriori(apriori_sigma, idx):
         "a priori sigma must be positive and finite for every solve-for and consider column; "
         "give it in the parameter's internal units, or set the role to 'ignore'",
     )
-
-
-def _cond_from_r(R):
-    s = jnp.linalg.svd(R, compute_uv=False)
-    return (s[0] / s[-1]) ** 2
-
-
-def _inv_spd_cholesky(N):
-    # Inverse of the scaled information matrix (eigenvalues >= 1) by one Cholesky factorisation
-    # and a multi-right-hand-side triangular solve; batches cleanly under vmap (sweeps).
-    c = jsl.cho_factor(N, lower=True)
-    return jsl.cho_solve(c, jnp.eye(N.shape[0], dtype=N.dtype))
-
-
-def _scaled_covariance(A, B, method: str, condition: bool):
-    """Scaled P̃ (ns, ns), S̃ (ns, nc) and cond(Ñ) from whitened, column-scaled blocks."""
-    ns = A.shape[1]
-    eye = jnp.eye(ns, dtype=A.dtype)
-    if method == "qr":
-        stacked = jnp.concatenate(
-            [jnp.concatenate([A, B], axis=1),
-             jnp.concatenate([eye, jnp.zeros((ns, B.shape[1]), A.dtype)], axis=1)],
-            axis=0,
-        )
-        Rfull = jnp.linalg.qr(stacked, mode="r")
-        R, Z = Rfull[:ns, :ns], Rfull[:ns, ns:]
-        Rinv = jsl.solve_triangular(R, eye, lower=False)
-        Pt = Rinv @ Rinv.T
-        St = -Rinv @ Z
-        cond = _cond_from_r(R) if condition else jnp.nan
-    elif method == "normal":
-        N = A.T @ A + eye
-        Pt = _inv_spd_cholesky(N)
-        Pt = 0.5 * (Pt + Pt.T)
-        St = -Pt @ (A.T @ B)
-        if condition:
-            ev = jnp.linalg.eigvalsh(N)
-            cond = ev[-1] / ev[0]
-        else:
-            cond = jnp.nan
-    else:
-        raise ValueError(f"method={method!r}: use 'qr' or 'normal'")
-    return Pt, St, jnp.asarray(cond)
-
-
-def _assemble(Pt, St, ds, dc, names, cnames):
-    P = Pt * ds[:, None] * ds[None, :]
-    S = St * ds[:, None] / dc[None, :]
-    Ssc = St * ds[:, None]  # S D_c: its outer product is S P_cc Sᵀ
-    Pc = P + Ssc @ Ssc.T
-    return P, Pc, S
 
 
 # -- one arc ------------------------------------------------------------------------------------
@@ -289,8 +245,8 @@ def batch_covariance(
     ds, dc = apriori_sigma[si], apriori_sigma[ci]
     A = Hw[:, si] * ds[None, :]
     B = Hw[:, ci] * dc[None, :]
-    Pt, St, cond = _scaled_covariance(A, B, method, condition)
-    P, Pc, S = _assemble(Pt, St, ds, dc, None, None)
+    Pt, St, cond = scaled_covariance(A, B, method, condition)
+    P, Pc, S = assemble_covariance(Pt, St, ds, dc)
     nm = tuple(names) if names is not None else ()
     if nm and len(nm) != n:
         raise ValueError(f"names has {len(nm)} entries; H has {n} columns")
@@ -428,7 +384,7 @@ def covariance_from_gram(
     ds, dc = apriori_sigma[si], apriori_sigma[ci]
     Nss = Nw[np.ix_(si, si)] * ds[:, None] * ds[None, :] + jnp.eye(si.size)
     Nsc = Nw[np.ix_(si, ci)] * ds[:, None] * dc[None, :]
-    Pt = _inv_spd_cholesky(Nss)
+    Pt = inv_spd_cholesky(Nss)
     Pt = 0.5 * (Pt + Pt.T)
     St = -Pt @ Nsc
     if condition:
@@ -436,7 +392,7 @@ def covariance_from_gram(
         cond = ev[-1] / ev[0]
     else:
         cond = jnp.asarray(jnp.nan)
-    P, Pc, S = _assemble(Pt, St, ds, dc, None, None)
+    P, Pc, S = assemble_covariance(Pt, St, ds, dc)
     return BatchCovariance(P, Pc, S, dc, cond)
 
 
@@ -604,12 +560,6 @@ class MultiArcCovariance(eqx.Module):
         return P
 
 
-def _chol_inv(N):
-    if N.shape[0] == 0:
-        return N
-    return _inv_spd_cholesky(N)
-
-
 def multi_arc_covariance(
     H_local: Float[Array, "arcs m nl_all"],
     H_global: Float[Array, "arcs m ng_all"],
@@ -695,7 +645,7 @@ def multi_arc_covariance(
         G = Hgw[:, gs] * dgs
         Bl = Hlw[:, lc] * dlc
         Bg = Hgw[:, gc] * dgc
-        Li = _chol_inv(A.T @ A + jnp.eye(ls.size))
+        Li = chol_inv(A.T @ A + jnp.eye(ls.size))
         Li = 0.5 * (Li + Li.T)
         AG = A.T @ G
         K = Li @ AG
@@ -707,7 +657,7 @@ def multi_arc_covariance(
         return dls, dlc, Li, K, u_lc, u_gc, Nred, m_lc, m_gc
 
     dls, dlc, Li, K, u_lc, u_gc, Nred, m_lc, m_gc = jax.vmap(per_arc)(Hl, Hg, sig, mask, dl_all)
-    Pgg_t = _chol_inv(jnp.eye(gs.size) + Nred.sum(0))
+    Pgg_t = chol_inv(jnp.eye(gs.size) + Nred.sum(0))
     Pgg_t = 0.5 * (Pgg_t + Pgg_t.T)
     Sggc_t = -Pgg_t @ m_gc.sum(0)
     Sglc_t = -jnp.einsum("ij,ajk->aik", Pgg_t, m_lc)

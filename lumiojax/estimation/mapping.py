@@ -27,8 +27,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._types import Array, ArrayLike, Float
+from ..compiled import stage
 from ..frames import rtn_matrix
 from .batch import batch_covariance, limb_timing_sigma
+from .jacobians import Jacobians
 from .parameters import ParameterSet
 
 __all__ = [
@@ -228,7 +230,7 @@ class CovarianceResult(eqx.Module):
 # Module-level and jitted once per shape and column split: big arrays go in as arguments (XLA
 # would constant-fold closure constants), the column indices as static tuples, so the same arc
 # analysed under several settings (noise sigmas, media variants) reuses one compilation.
-@eqx.filter_jit
+@stage("estimation.covariance_analysis")
 def _analysis(masks, H, sigma_obs, apriori, phi_s, phi_c, ref, ts, si, ci, mc, method):
     si, ci, mc = (np.asarray(x, dtype=int) for x in (si, ci, mc))
 
@@ -248,15 +250,15 @@ def _analysis(masks, H, sigma_obs, apriori, phi_s, phi_c, ref, ts, si, ci, mc, m
 
 
 def covariance_analysis(
-    H: Float[Array, "m n"],
-    names: Sequence[str],
-    params: ParameterSet,
-    sigma_obs: Float[ArrayLike, " m"],
-    scenarios: Mapping[str, ArrayLike],
-    phi: Float[Array, "grid 6 p"],
-    phi_names: Sequence[str],
-    ts: Float[ArrayLike, " grid"],
-    ref_states: Float[ArrayLike, "grid 6"],
+    H: Float[Array, "m n"] | Jacobians,
+    names: Sequence[str] | ParameterSet,
+    params: ParameterSet | Float[ArrayLike, " m"],
+    sigma_obs: Float[ArrayLike, " m"] | Mapping[str, ArrayLike] | None = None,
+    scenarios: Mapping[str, ArrayLike] | None = None,
+    phi: Float[Array, "grid 6 p"] | None = None,
+    phi_names: Sequence[str] | None = None,
+    ts: Float[ArrayLike, " grid"] | None = None,
+    ref_states: Float[ArrayLike, "grid 6"] | None = None,
     *,
     dEdt: Float[ArrayLike, " m"] | None = None,
     occultation: ArrayLike | None = None,
@@ -264,6 +266,10 @@ def covariance_analysis(
     unknown: str = "error",
 ) -> CovarianceResult:
     r"""One arc's covariance analysis for several scenarios from one set of Jacobians.
+
+    Two call forms: ``covariance_analysis(jac, params, sigma_obs[, scenarios])`` with a
+    `jacobians.Jacobians` container (names, Φ, grid, dE/dt and occultation rows come from it;
+    scenarios default to `Jacobians.scenarios()`), or the arrays one by one (below).
 
     The scenarios differ only by their row masks (e.g. ``{"radiometric": is_radio,
     "radiometric+occultations": is_radio | is_occ}``), so the Jacobians are computed once.
@@ -290,6 +296,21 @@ def covariance_analysis(
 
     A `CovarianceResult`.
     """
+    if isinstance(H, Jacobians):
+        jac = H
+        extra = (phi, phi_names, ts, ref_states, dEdt, occultation)
+        if any(a is not None for a in extra) or not isinstance(names, ParameterSet):
+            raise TypeError("covariance_analysis(jac, params, sigma_obs[, scenarios]): with a "
+                            "Jacobians container give only the ParameterSet, the row sigmas and "
+                            "optionally the scenarios (the rest comes from the container)")
+        params, sigma_obs, scenarios = names, params, sigma_obs
+        scenarios = jac.scenarios() if scenarios is None else scenarios
+        H, names, phi, phi_names = jac.H, jac.names, jac.phi, jac.phi_names
+        ts, ref_states, dEdt, occultation = jac.grid_ts, jac.grid_states, jac.dEdt, jac.occultation
+    elif any(a is None for a in (sigma_obs, scenarios, phi, phi_names, ts, ref_states)):
+        raise TypeError("covariance_analysis(H, names, params, sigma_obs, scenarios, phi, "
+                        "phi_names, ts, ref_states): every array is needed (or pass a Jacobians "
+                        "container: covariance_analysis(jac, params, sigma_obs))")
     names = list(names)
     ps = params.select(names, unknown=unknown)
     si, ci = ps.solve_idx, ps.consider_idx

@@ -45,6 +45,8 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from ..lumio import BASELINE
+
 __all__ = [
     "Parameter",
     "ParameterSet",
@@ -63,24 +65,9 @@ SCOPES = ("local", "global")
 _DEG = math.pi / 180.0
 _MAS = math.pi / (180.0 * 3600.0 * 1000.0)
 
-#: The paper's Table 3 (Banzi, Lasagni Manghi & Zannoni, AAS 25-744) in internal units.
-TABLE3: dict[str, float] = {
-    "position_km": 100.0,  # "Widely open"
-    "velocity_km_s": 0.1,
-    "stochastic_km_s2": 1e-12,  # 8-h batches, body axes
-    "srp_scale": 1.0,  # "100% of the acceleration"
-    "moon_radius_km": 0.1,  # 100 m (Fok et al. 2011)
-    "gm_moon_km3_s2": 1.4e-4,
-    "gm_earth_km3_s2": 5e-4,
-    "star_deg": 8.54e-4,  # "From UCACT-PI", per RA/Dec axis
-    "station_km": 1e-4,  # 0.1 m per axis
-    "trop_wet_km": 4e-5,  # 0.04 m
-    "trop_dry_km": 4e-5,  # 0.04 m
-    "iono_day_km": 5.5e-4,  # 0.55 m
-    "iono_night_km": 6e-4,  # 0.6 m
-    "pole_rad": 15e-9,
-    "ut1_s": 25e-5,
-}
+#: The paper's Table 3 (Banzi, Lasagni Manghi & Zannoni, AAS 25-744) in internal units, from
+#: the one statement of the baseline, `lumio.BASELINE` (`Scenario.table3`).
+TABLE3: dict[str, float] = BASELINE.table3()
 
 #: The paper's star-direction sigma per axis, 8.54e-4° = 3.07″, in rad.
 PAPER_STAR_SIGMA_RAD: float = TABLE3["star_deg"] * _DEG

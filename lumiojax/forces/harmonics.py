@@ -33,7 +33,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
-from .. import _checks
+from .. import checks
 
 if TYPE_CHECKING:  # avoid an import cycle at run time; gravity imports nothing from here
     from ..gravity import GravityField
@@ -181,7 +181,7 @@ def spherical_harmonics_acceleration(
     """
     _check(r, C, S, degree)
     r = jnp.asarray(r, dtype=float)
-    r = _checks.error_if(
+    r = checks.error_if(
         r, jnp.all(r == 0), "spherical-harmonic gravity evaluated at the body's centre (r = 0)"
     )
     gm = jnp.asarray(gm, dtype=float)
@@ -253,7 +253,7 @@ def spherical_harmonics_potential(
     """
     _check(r, C, S, degree)
     r = jnp.asarray(r, dtype=float)
-    r = _checks.error_if(
+    r = checks.error_if(
         r, jnp.all(r == 0), "spherical-harmonic gravity evaluated at the body's centre (r = 0)"
     )
     gm = jnp.asarray(gm, dtype=float)

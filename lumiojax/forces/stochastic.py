@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._types import Array, ArrayLike, Float, Mat3, Vec3
+from ..lumio import BASELINE
 
 __all__ = [
     "BATCH_LENGTH",
@@ -31,10 +32,10 @@ __all__ = [
     "stochastic_acceleration",
 ]
 
-#: Default batch length [s] (paper §3.3: 8-hour batches).
-BATCH_LENGTH = 8 * 3600.0
-#: A priori σ of each stochastic acceleration component [km/s²] (paper, Table 3).
-STOCHASTIC_SIGMA = 1e-12
+#: Default batch length [s] (paper §3.3: 8-hour batches; `lumio.BASELINE.stochastic_batch_h`).
+BATCH_LENGTH = BASELINE.batch_length_s
+#: A priori σ of each stochastic acceleration component [km/s²] (paper, Table 3; `lumio.BASELINE`).
+STOCHASTIC_SIGMA = BASELINE.sigma_stochastic_km_s2
 
 # Edges closer than this to the arc end are merged with it, so that an arc whose length is a
 # whole number of batches (up to rounding) does not get a sliver of a last batch [s].

@@ -53,17 +53,11 @@ import numpy as np
 from .._types import TDB, Array, Float
 from ..constants import C_LIGHT
 from ..frames import EarthOrientation
-from ..stations import COUNT_TIME, ESTRACK, Station, _as_tuple
+from ..lumio import BASELINE
+from ..stations import COUNT_TIME, ESTRACK, Station, as_station_tuple
 from . import media as md
-from .range import (
-    F_X_DOWNLINK,
-    LIGHT_TIME_ITERATIONS,
-    _as_state_fn,
-    _check_params,
-    _daytime,
-    _range,
-    _resolve,
-)
+from .common import as_state_fn, check_params, resolve_station, station_daytime
+from .range import F_X_DOWNLINK, LIGHT_TIME_ITERATIONS, resolved_range
 
 __all__ = [
     "doppler_2way",
@@ -73,10 +67,11 @@ __all__ = [
     "PAPER_DOPPLER_SIGMA_HZ",
 ]
 
-#: Doppler noise on the one-way-equivalent range rate [km/s] (0.1 mm/s at 60 s count time).
-DOPPLER_SIGMA = 1e-7
+#: Doppler noise on the one-way-equivalent range rate [km/s] (0.1 mm/s at 60 s count time;
+#: `lumio.BASELINE`).
+DOPPLER_SIGMA = BASELINE.doppler_sigma_km_s
 #: The paper's frequency statement of the Doppler noise [Hz] (= f_down · 0.1 mm/s / c).
-PAPER_DOPPLER_SIGMA_HZ = 2.8e-3
+PAPER_DOPPLER_SIGMA_HZ = BASELINE.doppler_sigma_hz
 
 
 def range_rate_to_hz(range_rate, f_downlink: float = F_X_DOWNLINK):
@@ -127,20 +122,20 @@ def doppler_2way(
     The mean range rate over the interval [km/s] (positive when receding); multiply by
     `range_rate_to_hz` for Hz.
     """
-    st = _as_tuple(stations)
-    _check_params(params, len(st))
+    st = as_station_tuple(stations)
+    check_params(params, len(st))
     if not count_time > 0:
         raise ValueError(f"count_time must be positive [s], got {count_time}")
-    idx = _resolve(station, st)
-    sc_fn = _as_state_fn(spacecraft_state)
+    idx = resolve_station(station, st)
+    sc_fn = as_state_fn(spacecraft_state)
     t_r = jnp.asarray(t_receive, dtype=float)
-    day = _daytime(t_r, idx, st)
+    day = station_daytime(t_r, idx, st)
     f_ref = float(iono_reference_hz)
     md.dispersive_scale(f_ref, F_X_DOWNLINK)  # validates the frequency
 
     def rho(t):
-        return _range(params, t, idx, sc_fn, eph, eo, st, shapiro, media, iterations, -1.0, day,
-                      f_ref)
+        return resolved_range(params, t, idx, sc_fn, eph, eo, st, shapiro, media, iterations,
+                              -1.0, day, f_ref)
 
     if method == "difference":
         ends = jnp.stack([t_r - 0.5 * count_time, t_r + 0.5 * count_time])

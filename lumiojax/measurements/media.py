@@ -93,6 +93,8 @@ __all__ = [
     "local_mean_solar_hours",
     "is_daytime",
     "day_of_year",
+    "hydrostatic_mapping",
+    "wet_mapping",
 ]
 
 # Niell (1996), Table 3 (hydrostatic: average and amplitude) and Table 4 (wet), at |lat| =
@@ -185,7 +187,10 @@ def niell_coefficients(lat_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
                  for tab in (_H_AVG, _H_AMP, _W))
 
 
-def _hydrostatic(el, avg, amp, south, height_km, t):
+def hydrostatic_mapping(el, avg, amp, south, height_km, t):
+    """Niell hydrostatic mapping from tabulated coefficients (`niell_coefficients`): `avg`,
+    `amp` (..., 3), `south` 1.0 for a southern station (else 0.0), `height_km` [km], `t`
+    [TDB s]; `niell_hydrostatic` for one station by latitude."""
     # `south` is 1.0 for a southern station: its seasons are half a year later, cos(x + π) = −cos x.
     season = jnp.cos(2.0 * jnp.pi * (day_of_year(t) - 28.0) / 365.25) * (1.0 - 2.0 * south)
     a, b, c = (avg[..., k] - amp[..., k] * season for k in range(3))
@@ -194,7 +199,8 @@ def _hydrostatic(el, avg, amp, south, height_km, t):
     return _continued_fraction(s, a, b, c) + dm
 
 
-def _wet(el, w):
+def wet_mapping(el, w):
+    """Niell wet mapping from its tabulated coefficients `w` (..., 3) (`niell_coefficients`)."""
     return _continued_fraction(jnp.sin(el), w[..., 0], w[..., 1], w[..., 2])
 
 
@@ -215,7 +221,7 @@ def niell_hydrostatic(
     The dimensionless mapping function (1 at the zenith).
     """
     avg, amp, _ = niell_coefficients(math.degrees(lat))
-    return _hydrostatic(el, avg, amp, 1.0 if lat < 0 else 0.0, height_km, t)
+    return hydrostatic_mapping(el, avg, amp, 1.0 if lat < 0 else 0.0, height_km, t)
 
 
 def niell_wet(el: Float[Array, ""], lat: float) -> Float[Array, ""]:
@@ -225,7 +231,7 @@ def niell_wet(el: Float[Array, ""], lat: float) -> Float[Array, ""]:
 
     **Returns:** the dimensionless mapping function.
     """
-    return _wet(el, niell_coefficients(math.degrees(lat))[2])
+    return wet_mapping(el, niell_coefficients(math.degrees(lat))[2])
 
 
 def ionosphere_mapping(el: Float[Array, ""], shell_height: float = IONO_SHELL_HEIGHT):

@@ -36,8 +36,10 @@ import optimistix as optx
 
 from .._types import Array, ArrayLike, Float, State6, Vec3
 from ..constants import DAY, GM_EARTH, GM_MOON
+from ..propagation import SolverOptions
 
 __all__ = [
+    "CR3BP_OPTIONS",
     "MU",
     "LENGTH_UNIT",
     "TIME_UNIT",
@@ -62,11 +64,10 @@ VELOCITY_UNIT: float = LENGTH_UNIT / TIME_UNIT
 #: T* in days, for reporting.
 TIME_UNIT_DAYS: float = TIME_UNIT / DAY
 
-# Integrator defaults shared by every CR3BP propagation: an 8th-order Dormand–Prince pair with
-# tolerances near float64 resolution, so that periodicity and Jacobi drift are ~1e-12.
-_RTOL = 1e-13
-_ATOL = 1e-13
-_MAX_STEPS = 100_000
+#: Integrator settings of every CR3BP propagation (`flow`, `HaloOrbit.propagate`): Dopri8 with
+#: tolerances near float64 resolution, so that periodicity and Jacobi drift are ~1e-12; the first
+#: step chosen by diffrax; a budget of 100 000 steps.
+CR3BP_OPTIONS = SolverOptions(rtol=1e-13, atol=1e-13, dt0=None, max_steps=100_000)
 
 
 def pseudo_potential(r: Float[Array, "3"], mu: Float[ArrayLike, ""] = MU) -> Float[Array, ""]:
@@ -186,8 +187,7 @@ def flow(
     duration: Float[ArrayLike, ""],
     mu: Float[ArrayLike, ""] = MU,
     *,
-    rtol: float = _RTOL,
-    atol: float = _ATOL,
+    options: SolverOptions = CR3BP_OPTIONS,
 ) -> State6:
     """The CR3BP flow map φ(duration; y0), differentiable (forward mode) in all its inputs.
 
@@ -200,7 +200,7 @@ def flow(
     - `y0`: rotating-frame initial state, nondimensional.
     - `duration`: propagation time (nondimensional, may be negative).
     - `mu`: mass parameter μ.
-    - `rtol`, `atol`: integrator tolerances.
+    - `options`: the integrator's `SolverOptions` (default `CR3BP_OPTIONS`).
 
     **Returns:**
 
@@ -208,15 +208,15 @@ def flow(
     """
     sol = dfx.diffeqsolve(
         dfx.ODETerm(_scaled_field),
-        dfx.Dopri8(),
+        options.diffrax_solver,
         t0=0.0,
         t1=1.0,
-        dt0=None,
+        dt0=options.dt0,
         y0=jnp.asarray(y0, dtype=float),
         args=(jnp.asarray(duration, dtype=float), jnp.asarray(mu, dtype=float)),
-        stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol),
+        stepsize_controller=options.controller(),
         adjoint=dfx.ForwardMode(),
-        max_steps=_MAX_STEPS,
+        max_steps=options.max_steps,
     )
     return sol.ys[-1]
 

@@ -16,8 +16,8 @@ rotated to ICRF by the IAU 2000 frame bias (`frame_bias_matrix`, ~23 mas: ~45 m 
 400 000 km). Centres other than the Earth (the Moon, the Earth–Moon barycentre) are shifted to
 the geocentre with the DE ephemeris (`lumiojax.ephemeris.Ephemeris`).
 
-**Trajectory.** `FileTrajectory` obeys the project's trajectory protocol (`t0`, `t1`,
-`state(t)`, `states(ts)`, `position(t)`): a piecewise cubic Hermite interpolant of the file's
+**Trajectory.** `FileTrajectory` implements `lumiojax.protocols.TrajectoryLike` (`t0`, `t1`,
+`state(t)`; also `states(ts)`, `position(t)`): a piecewise cubic Hermite interpolant of the file's
 positions and velocities on its own (possibly non-uniform) epochs, jittable and vmappable.
 
 **Fit.** `fit_arc` fits the project's force model (`Dynamics.lumio`) to the file over one arc:
@@ -49,6 +49,7 @@ from jaxtyping import Array, Float
 from ..constants import DAY, JD_J2000
 from ..dynamics import Dynamics
 from ..ephemeris import Ephemeris
+from ..propagation import SolverOptions, propagate_states, state_jacobian
 from ..time import tdb, utc_iso
 from .arcs import SHORT_CYCLE_DAYS, ScienceCycle, find_science_cycles, sun_phase_angle
 
@@ -65,6 +66,7 @@ __all__ = [
     "frame_bias_matrix",
     "fit_arc",
     "fit_arcs",
+    "FIT_OPTIONS",
 ]
 
 #: Centres a file may use, with the `Ephemeris` body that shifts them to the geocentre.
@@ -82,6 +84,9 @@ _TIME_FORMATS = ("seconds_past_j2000", "mjd", "jd", "iso")
 _UNITS = {"km,km/s": 1.0, "m,m/s": 1e-3}
 #: Days of ephemeris margin around a file's span (centre shifts, fits that start at its ends).
 _EPH_MARGIN_DAYS = 2.0
+#: Integrator settings of the force-model fits (`fit_arc`, `ExternalReference`): rtol = atol =
+#: 1e-10 (the fit's noise floor, see `fit_arc`), dt0 60 s, a budget of 16 384 steps.
+FIT_OPTIONS = SolverOptions(rtol=1e-10, atol=1e-10, max_steps=16384)
 
 
 # =================================================================================================
@@ -698,6 +703,9 @@ class FileTrajectory(eqx.Module):
 
     **Fields:** `epochs` (n,) [TDB s]; `node_states` (n, 6) [km, km/s], geocentric ICRF;
     `source` (the file's name, for messages). (Not `states`: that is the protocol's method.)
+
+    Implements `lumiojax.protocols.TrajectoryLike`: `t0`, `t1` (the first and last node
+    epochs, Python floats) and `state(t)`.
     """
 
     epochs: Float[Array, " n"]
@@ -889,19 +897,15 @@ def _fit_core(dyn, params, z_ref, t0, ts, obs, w, vel_time, scale, fit_srp, inte
     # solvers only linearise `residual`, so only the JVP rule is compiled.
     @jax.custom_jvp
     def predict(z):
-        from ..propagation import propagate_states
-
         y0, p = unpack(z)
-        return propagate_states(dyn, y0, t0, ts, p, throw=False, **integ)
+        return propagate_states(dyn, y0, t0, ts, p, options=integ, throw=False)
 
     @predict.defjvp
     def _predict_jvp(primals, tangents):
-        from ..propagation import state_jacobian
-
         (z,), (dz,) = primals, tangents
         y0, p = unpack(z)
-        states, jac, _ = state_jacobian(dyn, y0, t0, ts[-1], ts, p, wrt=wrt, throw=False,
-                                        **integ)
+        states, jac, _ = state_jacobian(dyn, y0, t0, ts[-1], ts, p, wrt=wrt, options=integ,
+                                        throw=False)
         return states, jac @ dz
 
     def residual(x, _):
@@ -937,9 +941,7 @@ def fit_arc(
     srp_scale: float = 1.0,
     velocity_weight_s: float | None = None,
     y0_guess: Float[Array, "6"] | None = None,
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    max_steps: int = 16384,
+    options: SolverOptions = FIT_OPTIONS,
     solver: str = "auto",
     solver_rtol: float = 1e-8,
     solver_atol: float | None = None,
@@ -975,11 +977,13 @@ def fit_arc(
       starting (or held) value.
     - `velocity_weight_s`: $T$ [s] (default: the median spacing of the arc's epochs).
     - `y0_guess`: starting state at `t0` (default: the file's, interpolated).
-    - `rtol`, `atol`, `max_steps`: the integrator's tolerances and step budget.
+    - `options`: the integrator's `SolverOptions` (default `FIT_OPTIONS`: rtol = atol = 1e-10,
+      16 384 steps).
     - `solver`: ``"auto"`` (Gauss–Newton, then Levenberg–Marquardt from the same start if it
       did not converge), ``"gauss_newton"`` or ``"levenberg_marquardt"``; `solver_rtol`,
       `solver_atol` [km]: its Cauchy termination on the scaled unknowns and residuals (default
-      atol: 1e7 × `rtol`, at least 1 mm: above the integration's noise, see the code);
+      atol: 1e7 × ``options.rtol``, at least 1 mm: above the integration's noise, see the
+      code);
       `max_iterations`: its step budget (per solver).
     - `n_batches`, `capacity`: paddings (see above; defaults are the arc's own, rounded up).
 
@@ -1051,11 +1055,10 @@ def fit_arc(
         # scale at 1e-12 on a 4-day one), so a tolerance below it is never met. The value
         # returned is the iterate after the step that met it: Gauss-Newton converges
         # quadratically, so its error is far below this tolerance.
-        solver_atol = max(1e-6, 1e7 * float(rtol))
+        solver_atol = max(1e-6, 1e7 * float(options.rtol))
     # Tolerances as arrays: arcs fitted at other tolerances reuse the compiled solve.
     tols = {"rtol": jnp.asarray(float(solver_rtol)), "atol": jnp.asarray(float(solver_atol))}
-    integ = {"rtol": jnp.asarray(float(rtol)), "atol": jnp.asarray(float(atol)),
-             "max_steps": int(max_steps)}
+    integ = options.with_array_tolerances()
 
     def run(name):
         opt = (optx.GaussNewton(**tols) if name == "gauss_newton"
@@ -1072,7 +1075,8 @@ def fit_arc(
             ok = False
             message = (
                 f"propagation failed (non-finite states; the integrator may have used its whole "
-                f"budget max_steps={max_steps}, or the state diverged); {name}: {message}"
+                f"budget max_steps={options.max_steps}, or the state diverged); {name}: "
+                f"{message}"
             )
         elif not ok:
             message = (f"{name}: {message} after {int(steps)} iterations without meeting its "
@@ -1097,8 +1101,9 @@ def fit_arc(
         "srp": dynamics.spacecraft is not None, "relativity": dynamics.relativity,
         "fit_srp": bool(fit_srp), "velocity_weight_s": T,
         "observations": "file epochs" if step is None else f"interpolant every {step:g} s",
-        "integrator": {"solver": "Dopri8", "rtol": float(rtol), "atol": float(atol),
-                       "max_steps": int(max_steps)},
+        "integrator": {"solver": type(options.diffrax_solver).__name__,
+                       "rtol": float(options.rtol), "atol": float(options.atol),
+                       "max_steps": int(options.max_steps)},
         "least_squares": {"solver": solver, "rtol": float(solver_rtol),
                           "atol_km": float(solver_atol),
                           "max_iterations": int(max_iterations)},
@@ -1153,13 +1158,13 @@ class ExternalReference:
     """A trajectory file as the study's reference: its science cycles and fitted arc states.
 
     The interface `lumiojax.study.run_study` uses of a reference: `cycles`, `dynamics(eph)`,
-    `exact_state(t, dyn)`, `metadata`, `t0`, `t1` (and the protocol's `state(t)`, the file's
-    interpolant). The state at a cycle start is not the file's: it is the initial state of
-    the force model fitted to the file over the cycle (`fit_arc`, cached per cycle, residuals
-    kept in `fits` and `fit_table()`), so a propagation from it follows the file as closely as
-    the model can. With ``fit_srp=True`` each cycle has its own fitted SRP scale
-    (`srp_scale(n)`); a caller propagating with the nominal scale 1 should build the reference
-    with ``fit_srp=False``.
+    `exact_state(t, dyn)`, `metadata`, and `lumiojax.protocols.TrajectoryLike`: `t0`, `t1`
+    (the period) and `state(t)` (the file's interpolant). The state at a cycle start is not
+    the file's: it is the initial state of the force model fitted to the file over the cycle
+    (`fit_arc`, cached per cycle, residuals kept in `fits` and `fit_table()`), so a propagation
+    from it follows the file as closely as the model can. With ``fit_srp=True`` each cycle has
+    its own fitted SRP scale (`srp_scale(n)`); a caller propagating with the nominal scale 1
+    should build the reference with ``fit_srp=False``.
 
     Build it with `ExternalReference.from_table`.
     """
@@ -1176,7 +1181,7 @@ class ExternalReference:
         self.period = (float(period[0]), float(period[1]))
         self.settings = dict(settings)
         # Passed to fit_arc for every cycle (the force model is built here, see `fit`).
-        self._fit_kwargs = {"rtol": 1e-10, "atol": 1e-10, **(fit_kwargs or {})}
+        self._fit_kwargs = {"options": FIT_OPTIONS, **(fit_kwargs or {})}
         self.fits: dict[int, ArcFit] = {}
         from ..forces.stochastic import batch_edges
 
@@ -1213,8 +1218,7 @@ class ExternalReference:
         min_duration_days: float = 0.0,
         short_days: float = SHORT_CYCLE_DAYS,
         fit_srp: bool = True,
-        rtol: float = 1e-10,
-        atol: float = 1e-10,
+        options: SolverOptions = FIT_OPTIONS,
         **fit_kwargs,
     ) -> ExternalReference:
         """Science cycles of a file's trajectory, with the fits of the force model done lazily.
@@ -1233,7 +1237,8 @@ class ExternalReference:
         - `threshold_deg`, `min_gap_days`, `min_duration_days`, `short_days`: as
           `find_science_cycles`.
         - `t_start`, `t_stop`: restrict the period [TDB s] (default the file's span).
-        - `fit_srp`, `rtol`, `atol`, `fit_kwargs`: passed to `fit_arc` for every cycle.
+        - `fit_srp`, `options`, `fit_kwargs`: passed to `fit_arc` for every cycle (`options`
+          also propagates `exact_state`).
 
         **Returns:**
 
@@ -1268,11 +1273,12 @@ class ExternalReference:
             "degree_earth": int(degree_earth), "degree_moon": int(degree_moon),
             "threshold_deg": float(threshold_deg), "min_gap_days": float(min_gap_days),
             "min_duration_days": float(min_duration_days), "short_days": float(short_days),
-            "fit_srp": bool(fit_srp), "rtol": float(rtol), "atol": float(atol),
+            "fit_srp": bool(fit_srp), "rtol": float(options.rtol), "atol": float(options.atol),
+            "max_steps": int(options.max_steps),
             **{k: v for k, v in fit_kwargs.items() if isinstance(v, (int, float, str, bool))},
         }
         return cls(table, cycles, eph, eo, (lo, hi), settings,
-                   {"fit_srp": fit_srp, "rtol": rtol, "atol": atol, **fit_kwargs})
+                   {"fit_srp": fit_srp, "options": options, **fit_kwargs})
 
     # -- the protocol ----------------------------------------------------------------------------
     @property
@@ -1352,14 +1358,12 @@ class ExternalReference:
                 fit = self.fit(c.number)
                 if abs(t - c.start) <= 1e-6:
                     return np.array(fit.y0)
-                from ..propagation import propagate_states
-
                 dyn = self.dynamics() if dynamics is None else dynamics
                 params = dyn.default_params()
                 if "srp_scale" in params:
                     params = {**params, "srp_scale": jnp.asarray(fit.srp_scale)}
                 y = propagate_states(dyn, jnp.asarray(fit.y0), c.start, jnp.asarray([t]), params,
-                                     rtol=self._fit_kwargs["rtol"], atol=self._fit_kwargs["atol"])
+                                     options=self._fit_kwargs["options"])
                 return np.asarray(y[0])
         raise ValueError(
             f"t = {t} s TDB ({utc_iso(t, 0)} UTC) is in no science cycle of {self.table.source}; "

@@ -34,10 +34,9 @@ import numpy as np
 import optimistix as optx
 
 from .._types import Array, ArrayLike, Float
+from ..propagation import SolverOptions
 from .cr3bp import (
-    _ATOL,
-    _MAX_STEPS,
-    _RTOL,
+    CR3BP_OPTIONS,
     LENGTH_UNIT,
     MU,
     TIME_UNIT,
@@ -113,18 +112,22 @@ class HaloOrbit(eqx.Module):
         return np.concatenate([s[:3] * LENGTH_UNIT, s[3:] * VELOCITY_UNIT])
 
     # -- propagation -----------------------------------------------------------------------------
-    def propagate(self, ts: Float[ArrayLike, " n"]) -> Float[Array, "n 6"]:
+    def propagate(
+        self, ts: Float[ArrayLike, " n"], options: SolverOptions = CR3BP_OPTIONS
+    ) -> Float[Array, "n 6"]:
         """Rotating-frame states at nondimensional times ``ts`` (ascending, from 0) after `state0`.
 
         **Arguments:**
 
         - `ts`: nondimensional times ≥ 0, ascending.
+        - `options`: the integrator's `SolverOptions` (default `cr3bp.CR3BP_OPTIONS`); steps
+          land on `ts`.
 
         **Returns:**
 
         States (n, 6), nondimensional.
         """
-        return _propagate(self.state0, jnp.asarray(ts, dtype=float), self.mu)
+        return _propagate(self.state0, jnp.asarray(ts, dtype=float), self.mu, options)
 
     def states(self, n: int = 1001) -> Float[Array, "n 6"]:
         """``n`` rotating-frame states equally spaced in time over one period [0, T].
@@ -180,20 +183,20 @@ class HaloOrbit(eqx.Module):
 
 
 @eqx.filter_jit
-def _propagate(y0, ts, mu):
+def _propagate(y0, ts, mu, options=CR3BP_OPTIONS):
     sol = dfx.diffeqsolve(
         dfx.ODETerm(lambda t, y, args: vector_field(t, y, args)),
-        dfx.Dopri8(),
+        options.diffrax_solver,
         t0=0.0,
         t1=ts[-1],
-        dt0=None,
+        dt0=options.dt0,
         y0=y0,
         args=mu,
         saveat=dfx.SaveAt(ts=ts),
         # Steps land on the requested times (step_ts), so saved states are step endpoints, not
         # Dopri8's lower-order dense interpolant: that keeps the Jacobi drift at ~1e-12.
-        stepsize_controller=dfx.PIDController(rtol=_RTOL, atol=_ATOL, step_ts=ts),
-        max_steps=_MAX_STEPS,
+        stepsize_controller=options.controller(step_ts=ts),
+        max_steps=options.max_steps,
     )
     return sol.ys
 
@@ -337,25 +340,26 @@ def _unpack(u):
     return jnp.stack([u[0], zero, u[1], zero, u[2], zero]), u[3]
 
 
-def _residual(u, args):
+def _residual(u, args, options=CR3BP_OPTIONS):
     # F(u) = [y, ẋ, ż at τ; the family-parameter condition a·u + b·C(y₀) - target]. Keeping the
     # selector (a, b, target) as traced data means one compilation serves both continuation in z₀
     # and landing on a requested Jacobi constant.
     a, b, target, mu = args
     y0, tau = _unpack(u)
-    yt = flow(y0, tau, mu)
+    yt = flow(y0, tau, mu, options=options)
     g = jnp.dot(a, u) + b * jacobi_constant(y0, mu) - target
     return jnp.stack([yt[1], yt[3], yt[5], g])
 
 
 @eqx.filter_jit
-def _correct(u0, a, b, target, mu, max_steps):
+def _correct(u0, a, b, target, mu, max_steps, options):
     # Newton on the square system; ∂F/∂u by jacfwd through diffeqsolve (dfx.ForwardMode).
     solver = optx.Newton(rtol=1e-13, atol=1e-13)
+    residual = ft.partial(_residual, options=options)
     sol = optx.root_find(
-        _residual, solver, u0, args=(a, b, target, mu), max_steps=max_steps, throw=False
+        residual, solver, u0, args=(a, b, target, mu), max_steps=max_steps, throw=False
     )
-    res = _residual(sol.value, (a, b, target, mu))
+    res = residual(sol.value, (a, b, target, mu))
     return sol.value, res, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
 
 
@@ -371,6 +375,7 @@ def correct_halo(
     family: Family | None = None,
     mu: float = MU,
     max_steps: int = 30,
+    options: SolverOptions = CR3BP_OPTIONS,
 ) -> HaloOrbit:
     """Differentially correct a halo guess into a periodic orbit (Newton, optimistix).
 
@@ -386,6 +391,7 @@ def correct_halo(
     - `family`: "north"/"south"; by default the sign of the guess's z₀.
     - `mu`: mass parameter μ (ignored for a `HaloOrbit` guess, whose own μ is used).
     - `max_steps`: Newton iteration limit.
+    - `options`: the integrator's `SolverOptions` for the flow (default `cr3bp.CR3BP_OPTIONS`).
 
     **Returns:**
 
@@ -412,7 +418,7 @@ def correct_halo(
     else:
         raise ValueError(f"fix must be 'z0' or 'jacobi', got {fix!r}")
     u, res, ok, nsteps = _correct(
-        u0, a, jnp.asarray(b), jnp.asarray(target), jnp.asarray(mu), max_steps
+        u0, a, jnp.asarray(b), jnp.asarray(target), jnp.asarray(mu), max_steps, options
     )
     res_norm = float(jnp.max(jnp.abs(res)))
     if not (bool(ok) and res_norm < _RESIDUAL_TOL) or not np.all(np.isfinite(np.asarray(u))):

@@ -54,6 +54,7 @@ from jaxtyping import Array, Float
 from ..constants import DAY
 from ..dynamics import Dynamics
 from ..ephemeris import Ephemeris
+from ..propagation import SolverOptions, propagate
 from ..time import tdb, utc_iso
 from .arcs import SHORT_CYCLE_DAYS, ScienceCycle, find_science_cycles, sun_phase_angle
 from .halo import lumio_halo
@@ -162,6 +163,9 @@ def _versions() -> dict:
 class ReferenceTrajectory(eqx.Module):
     """A reference trajectory: a dense grid of states, its patch points and its science cycles.
 
+    Implements `lumiojax.protocols.TrajectoryLike`: `t0`, `t1` (the grid's first and last
+    epochs, Python floats) and `state(t)` (the cubic Hermite interpolant).
+
     **Fields:**
 
     - `epochs`: uniform grid epochs (m,) [TDB s]; `states`: geocentric ICRF states (m, 6)
@@ -191,6 +195,11 @@ class ReferenceTrajectory(eqx.Module):
     def metadata(self) -> dict:
         """Provenance: versions, kernel, continuity defects, timings (dict)."""
         return json.loads(self.metadata_json)
+
+    @property
+    def solver_options(self) -> SolverOptions:
+        """The integrator settings of the configuration (its `rtol`, `atol`; the rest default)."""
+        return _options(self.config)
 
     @property
     def t0(self) -> float:
@@ -259,10 +268,9 @@ class ReferenceTrajectory(eqx.Module):
             )
         k = int(np.clip(np.searchsorted(pe, t, side="right") - 1, 0, pe.size - 2))
         dyn = self.dynamics() if dynamics is None else dynamics
-        cfg = self.config
         return np.asarray(_segment_state(
             dyn, jnp.asarray(self.patch_states[k]), jnp.asarray(pe[k]), jnp.asarray(pe[k + 1]),
-            jnp.asarray(t), float(cfg["rtol"]), float(cfg["atol"]),
+            jnp.asarray(t), self.solver_options,
         ))
 
     def srp_scale(self, cycle_number: int) -> float:
@@ -323,12 +331,17 @@ class ReferenceTrajectory(eqx.Module):
             )
 
 
-@eqx.filter_jit
-def _segment_state(dyn, y0, t0, t1, t, rtol, atol):
-    # Compiled once and shared by every call (epochs are arrays, tolerances static).
-    from ..propagation import propagate
+def _options(cfg: dict, tol_key: str | None = None) -> SolverOptions:
+    # The configuration's integrator settings: rtol/atol, or both at cfg[tol_key] (presolve_tol).
+    if tol_key is None:
+        return SolverOptions(rtol=float(cfg["rtol"]), atol=float(cfg["atol"]))
+    return SolverOptions(rtol=float(cfg[tol_key]), atol=float(cfg[tol_key]))
 
-    return propagate(dyn, y0, t0, t1, rtol=rtol, atol=atol).state(t)
+
+@eqx.filter_jit
+def _segment_state(dyn, y0, t0, t1, t, options):
+    # Compiled once and shared by every call (epochs are arrays, tolerances static).
+    return propagate(dyn, y0, t0, t1, options=options).state(t)
 
 
 def _dynamics(cfg: dict, eph: Ephemeris, *, degree: int | None = None) -> Dynamics:
@@ -340,21 +353,21 @@ def _dynamics(cfg: dict, eph: Ephemeris, *, degree: int | None = None) -> Dynami
 
 
 @eqx.filter_jit
-def _grid_states(dynamics, params, y0s, tas, offsets, rtol, atol):
+def _grid_states(dynamics, params, y0s, tas, offsets, options):
     # Each segment integrated once from its patch state, saving at its own grid offsets.
     def one(y0, ta):
         ts = ta + offsets
         sol = dfx.diffeqsolve(
             dfx.ODETerm(lambda t, y, p: dynamics(t, y, p)),
-            dfx.Dopri8(),
+            options.diffrax_solver,
             t0=ta,
             t1=ts[-1],
-            dt0=60.0,
+            dt0=options.dt0,
             y0=y0,
             args=params,
             saveat=dfx.SaveAt(ts=ts),
-            stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol),
-            max_steps=4096,
+            stepsize_controller=options.controller(),
+            max_steps=options.max_steps,
         )
         return sol.ys
 
@@ -416,17 +429,18 @@ def generate_reference(
     patch_epochs = np.linspace(t0, t1, n_seg + 1)
     guess = seed_patch_states(halo, eph, patch_epochs, cfg["phase0"])
     timings[name] = time.perf_counter() - tic
-    shooting_kw = {"rtol": cfg["rtol"], "atol": cfg["atol"]}
+    options = _options(cfg)
     steps = {}
     if cfg["presolve"]:
         name, tic = stage()
         cheap = _dynamics(cfg, eph, degree=0)
-        coarse = {"rtol": cfg["presolve_tol"], "atol": cfg["presolve_tol"]}
+        coarse = _options(cfg, "presolve_tol")
         # Damped steps while the linearisation is poor, then undamped ones; 1 m (tol_km) is
         # plenty for a starting guess of the full model.
-        lm = multiple_shooting(cheap, patch_epochs, guess, max_steps=20, tol_km=1e-3, **coarse)
+        lm = multiple_shooting(cheap, patch_epochs, guess, max_steps=20, tol_km=1e-3,
+                               options=coarse)
         pre = multiple_shooting(cheap, patch_epochs, lm.states, max_steps=30, tol_km=1e-3,
-                                method="gn", **coarse)
+                                method="gn", options=coarse)
         guess = pre.states
         steps["presolve_lm"], steps["presolve"] = int(lm.num_steps), int(pre.num_steps)
         if not pre.max_position_defect_km < 1.0:
@@ -439,7 +453,7 @@ def generate_reference(
         name, tic = stage()
         dyn = _dynamics(cfg, eph)
         mid = multiple_shooting(dyn, patch_epochs, guess, max_steps=10, tol_km=1e-3,
-                                method="gn", **coarse)
+                                method="gn", options=coarse)
         guess, steps["full_coarse"] = mid.states, int(mid.num_steps)
         # At the configured tolerance the defects reach the integrator's floor (~1 cm) after one
         # step, where the step tolerance may never trigger: one step per call (max_steps=2),
@@ -447,14 +461,14 @@ def generate_reference(
         steps["full"] = 0
         for _ in range(3):
             sol = multiple_shooting(dyn, patch_epochs, guess, max_steps=2, method="gn",
-                                    **shooting_kw)
+                                    options=options)
             guess, steps["full"] = sol.states, steps["full"] + int(sol.num_steps)
             if sol.max_position_defect_km < 1e-4 and sol.max_velocity_defect_kms < 1e-9:
                 break
     else:
         name, tic = stage()
         dyn = _dynamics(cfg, eph)
-        sol = multiple_shooting(dyn, patch_epochs, guess, max_steps=100, **shooting_kw)
+        sol = multiple_shooting(dyn, patch_epochs, guess, max_steps=100, options=options)
         steps["full"] = int(sol.num_steps)
     dr, dv = sol.max_position_defect_km, sol.max_velocity_defect_kms
     if not (dr < MAX_POSITION_DEFECT_KM and dv < MAX_VELOCITY_DEFECT_KMS):
@@ -471,7 +485,7 @@ def generate_reference(
     offsets = jnp.linspace(0.0, h, m + 1)
     grid = _grid_states(
         dyn, dyn.default_params(), sol.states[:-1], jnp.asarray(patch_epochs[:-1]), offsets,
-        cfg["rtol"], cfg["atol"],
+        options,
     )
     # Drop each segment's end sample (the next segment's start) and close with the last patch.
     epochs = np.concatenate(

@@ -39,7 +39,7 @@ from jaxtyping import Array, Float
 
 from ..dynamics import Dynamics, Params
 from ..ephemeris import Ephemeris
-from ..propagation import _solve as _integrate, state_transition
+from ..propagation import SolverOptions, integrate, state_transition
 from .cr3bp import TIME_UNIT
 from .halo import HaloOrbit, rotating_to_inertial
 
@@ -108,9 +108,7 @@ def segment_flow(
     t1: Float[Array, ""],
     params: Params,
     *,
-    rtol: float = 1e-12,
-    atol: float = 1e-12,
-    max_steps: int = 4096,
+    options: SolverOptions = SolverOptions(),
 ) -> Float[Array, "6"]:
     """The force-model flow map $\\varphi(t_1; t_0, y_0)$ of one segment (end state only).
 
@@ -122,15 +120,14 @@ def segment_flow(
     - `dynamics`, `params`: the vector field and its parameter pytree.
     - `y0`: geocentric ICRF state at `t0` [km, km/s].
     - `t0`, `t1`: segment bounds [TDB s], t1 > t0.
-    - `rtol`, `atol`: step-size tolerances (atol in km and km/s).
-    - `max_steps`: step budget per segment.
+    - `options`: the integrator's `SolverOptions` (``options.max_steps``: the step budget per
+      segment).
 
     **Returns:**
 
     The state at `t1` [km, km/s]; NaN if the step budget ran out (the shooting then fails loudly).
     """
-    sol = _integrate(dynamics, y0, t0, t1, params, dfx.SaveAt(t1=True), rtol=rtol, atol=atol,
-                     dt0=60.0, max_steps=max_steps, solver=None, throw=False)
+    sol = integrate(dynamics, y0, t0, t1, params, dfx.SaveAt(t1=True), options, throw=False)
     ok = sol.result == dfx.RESULTS.successful
     return jnp.where(ok, sol.ys[-1], jnp.nan)
 
@@ -140,7 +137,8 @@ def continuity_defects(
     states: Float[Array, "n 6"],
     epochs: Float[Array, " n"],
     params: Params | None = None,
-    **flow_kwargs,
+    *,
+    options: SolverOptions = SolverOptions(),
 ) -> Float[Array, "n-1 6"]:
     """Continuity defects $\\varphi_k(x_k) - x_{k+1}$ [km, km/s] at every patch (vmapped segments).
 
@@ -149,7 +147,7 @@ def continuity_defects(
     - `dynamics`, `params`: the force model (default parameters if None).
     - `states`: patch states (n, 6), geocentric ICRF [km, km/s].
     - `epochs`: patch epochs (n,) [TDB s].
-    - `flow_kwargs`: passed to `segment_flow`.
+    - `options`: the integrator's `SolverOptions` (as `segment_flow`).
 
     **Returns:**
 
@@ -158,13 +156,13 @@ def continuity_defects(
     params = dynamics.default_params() if params is None else params
     states = jnp.asarray(states, dtype=float)
     epochs = jnp.asarray(epochs, dtype=float)
-    ends = _flows(dynamics, params, states[:-1], epochs[:-1], epochs[1:], flow_kwargs)
+    ends = _flows(dynamics, params, states[:-1], epochs[:-1], epochs[1:], options)
     return ends - states[1:]
 
 
 @eqx.filter_jit
-def _flows(dynamics, params, y0s, tas, tbs, flow_kwargs):
-    return jax.vmap(lambda y, a, b: segment_flow(dynamics, y, a, b, params, **flow_kwargs))(
+def _flows(dynamics, params, y0s, tas, tbs, options):
+    return jax.vmap(lambda y, a, b: segment_flow(dynamics, y, a, b, params, options=options))(
         y0s, tas, tbs
     )
 
@@ -198,17 +196,17 @@ class ShootingSolution(eqx.Module):
         return float(jnp.max(jnp.linalg.norm(self.defects[:, 3:], axis=1)))
 
 
-def _defect_function(dynamics, params, tas, tbs, flow_kwargs):
+def _defect_function(dynamics, params, tas, tbs, options):
     # Returns d(z), z = scaled patch states (n, 6), with a custom JVP that applies the
     # block-bidiagonal Jacobian [S Φ_k S⁻¹, -I] built from per-segment STMs.
     scale = jnp.asarray(_SCALE)
 
     def flow(y, a, b):
-        return segment_flow(dynamics, y, a, b, params, **flow_kwargs)
+        return segment_flow(dynamics, y, a, b, params, options=options)
 
     def flow_and_stm(y, a, b):
         # Variational equations: the end state and the STM from one solve.
-        return state_transition(dynamics, y, a, b, params, throw=False, **flow_kwargs)
+        return state_transition(dynamics, y, a, b, params, options=options, throw=False)
 
     @jax.custom_jvp
     def defects(z):
@@ -228,8 +226,8 @@ def _defect_function(dynamics, params, tas, tbs, flow_kwargs):
 
 
 @eqx.filter_jit
-def _solve(dynamics, params, z0, tas, tbs, tol, max_steps, flow_kwargs, method):
-    fn = _defect_function(dynamics, params, tas, tbs, flow_kwargs)
+def _solve(dynamics, params, z0, tas, tbs, tol, max_steps, options, method):
+    fn = _defect_function(dynamics, params, tas, tbs, options)
     if method == "lm":
         # Far from the solution (seed defects ~10³ km per segment over 18 months) the trust
         # region keeps steps where the linearisation holds.
@@ -251,9 +249,7 @@ def multiple_shooting(
     *,
     tol_km: float = 1e-5,
     max_steps: int = 25,
-    rtol: float = 1e-12,
-    atol: float = 1e-12,
-    max_segment_steps: int = 4096,
+    options: SolverOptions = SolverOptions(),
     method: str = "lm",
 ) -> ShootingSolution:
     """Correct patch states into a trajectory continuous in the force model (Gauss–Newton).
@@ -269,7 +265,8 @@ def multiple_shooting(
     - `guess`: initial patch states (n, 6), geocentric ICRF [km, km/s] (e.g. `seed_patch_states`).
     - `tol_km`: step-size convergence tolerance in scaled units [km].
     - `max_steps`: Gauss–Newton iteration limit.
-    - `rtol`, `atol`, `max_segment_steps`: integrator settings of every segment (`segment_flow`).
+    - `options`: the integrator's `SolverOptions` for every segment (`segment_flow`; its
+      `max_steps` is the step budget per segment, not the Gauss–Newton limit above).
     - `method`: ``"lm"`` (`optx.LevenbergMarquardt`, robust from a distant seed) or ``"gn"``
       (`optx.GaussNewton`, minimum-norm steps, fastest from a close guess).
 
@@ -292,12 +289,11 @@ def multiple_shooting(
     if not np.all(np.isfinite(np.asarray(guess))):
         raise ValueError("guess contains non-finite states")
     params = dynamics.default_params() if params is None else params
-    kw = {"rtol": rtol, "atol": atol, "max_steps": max_segment_steps}
     tas, tbs = jnp.asarray(epochs_np[:-1]), jnp.asarray(epochs_np[1:])
     scale = jnp.asarray(_SCALE)
     z, result, nsteps = _solve(
-        dynamics, params, guess * scale, tas, tbs, tol_km, max_steps, kw, method
+        dynamics, params, guess * scale, tas, tbs, tol_km, max_steps, options, method
     )
     states = z / scale
-    defects = continuity_defects(dynamics, states, epochs_np, params, **kw)
+    defects = continuity_defects(dynamics, states, epochs_np, params, options=options)
     return ShootingSolution(states, jnp.asarray(epochs_np), defects, nsteps, result)

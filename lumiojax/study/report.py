@@ -1,23 +1,44 @@
-"""Study results → files a person can open: CSV and Markdown tables, JSON, PNG figures. No
-science."""
+"""Study results → files a person can open: CSV and Markdown tables, JSON, and the comparison
+with the paper (`comparison.md`). No science; the figures are in `study.figures`."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_csv", "write_markdown", "write_json", "plot_sigma_rtn", "plot_all_cycles"]
+__all__ = ["write_csv", "write_markdown", "write_json", "write_comparison", "atomic_path"]
 
-_COMPONENTS = ("R", "T", "N")
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """A temporary name beside `path` to write to; renamed onto `path` when the block ends
+    without an error (removed otherwise), so a reader never sees a half-written file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.part")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_text(path, text: str) -> Path:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
 
 
 def write_csv(path: Path, rows: list[dict], columns: list[str]) -> Path:
-    """Write `rows` (dicts) with the given column order."""
+    """Write `rows` (dicts) with the given column order (atomically)."""
     path = Path(path)
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for r in rows:
@@ -42,7 +63,7 @@ def write_markdown(path: Path, rows: list[dict], columns: list[str], title: str 
             v = r.get(k)
             cells.append(f"{v:.2f}" if isinstance(v, float) else ("" if v is None else str(v)))
         lines.append("| " + " | ".join(cells) + " |")
-    Path(path).write_text("\n".join(lines) + "\n")
+    _write_text(path, "\n".join(lines) + "\n")
     return Path(path)
 
 
@@ -56,64 +77,8 @@ def write_json(path: Path, data: dict) -> Path:
             return o.item()
         raise TypeError(f"cannot write {type(o).__name__} to JSON")
 
-    Path(path).write_text(json.dumps(data, indent=1, default=conv))
+    _write_text(path, json.dumps(data, indent=1, default=conv))
     return Path(path)
-
-
-def _finish(fig, axes, title: str, xlabel: str, path) -> Path:
-    # Legend, labels, save and close: the same for every σ_RTN figure.
-    import matplotlib.pyplot as plt
-
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel(xlabel)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
-
-
-def plot_sigma_rtn(path: Path, days, curves: dict, title: str) -> Path:
-    """σ_R/T/N(t) [m] of several scenarios (like the paper's Figures 4 and 5).
-
-    **Arguments:** `days` (grid,) days from the cycle start; `curves` scenario → (grid, 3) [m].
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    styles = ["-", "--", ":", "-."]
-    for j, (ax, c) in enumerate(zip(axes, _COMPONENTS)):
-        for k, (name, s) in enumerate(curves.items()):
-            ax.semilogy(days, np.asarray(s)[:, j], styles[k % 4], label=name)
-        ax.set_ylabel(f"σ_{c} [m]")
-        ax.grid(True, which="both", alpha=0.3)
-    return _finish(fig, axes, title, "days from cycle start", path)
-
-
-def plot_all_cycles(path: Path, segments: list[tuple], title: str) -> Path:
-    """σ_R/T/N(t) over all analysed cycles on one time axis (like the paper's Figure 6).
-
-    **Arguments:** `segments`: list of ``(days_since_period_start (grid,), rad (grid, 3) [m],
-    occ (grid, 3) [m])`` per cycle.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
-    for j, (ax, c) in enumerate(zip(axes, _COMPONENTS)):
-        for i, (d, rad, occ) in enumerate(segments):
-            ax.semilogy(d, np.asarray(rad)[:, j], "k-", lw=0.8,
-                        label="radiometric" if i == 0 else None)
-            ax.semilogy(d, np.asarray(occ)[:, j], "C3-", lw=0.8,
-                        label="radiometric + occultations" if i == 0 else None)
-        ax.set_ylabel(f"σ_{c} [m]")
-        ax.grid(True, which="both", alpha=0.3)
-    return _finish(fig, axes, title, "days from 2027-09-01", path)
 
 
 def _ratio(a, b):
@@ -237,7 +202,7 @@ def write_comparison(path: Path, summary: dict) -> dict:
         "arc (the paper's Table 3); 'hipparcos'/'paper' = the star-direction consider sigmas; "
         "the Table 4/5 scores above compare them.",
     ]
-    Path(path).write_text("\n".join(lines) + "\n")
+    _write_text(path, "\n".join(lines) + "\n")
     return comp
 
 

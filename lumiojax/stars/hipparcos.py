@@ -1,20 +1,15 @@
-"""Star catalogue (Hipparcos new reduction) and star directions at an epoch.
+"""The Hipparcos new reduction (I/311 ``hip2.dat``): the reader, its row checks and `Catalog`.
 
-Two halves, as the rest of lumiojax:
+Set-up code, on the host, with numpy: `load_catalog` parses the fixed-width file ``hip2.dat``
+of the Hipparcos new reduction (van Leeuwen 2007, A&A 474, 653; CDS catalogue I/311, 117 955
+stars), converts the Hipparcos magnitude Hp to Johnson V (Bessell 2000,
+`lumiojax.stars.photometry`) and cuts on V; `Catalog.from_arrays` builds a catalogue from a
+user's own lists. Both validate their input. `Catalog.directions` vmaps
+`lumiojax.stars.star_direction` over the stars.
 
-- **set-up, on the host, with numpy**: `load_catalog` parses the fixed-width file ``hip2.dat`` of
-  the Hipparcos new reduction (van Leeuwen 2007, A&A 474, 653; CDS catalogue I/311, 117 955
-  stars), converts the Hipparcos magnitude Hp to Johnson V (Bessell 2000) and cuts on V;
-  `Catalog.from_arrays` builds a catalogue from a user's own lists. Both validate their input.
-- **in the model, jittable and vmappable**: `star_direction` propagates one star from the
-  catalogue epoch J1991.25 to an epoch t with linear space motion and parallax, as seen from an
-  observer at barycentric position r_obs; `aberration` turns such a geometric direction into an
-  apparent one for an observer moving with velocity v_obs. `Catalog.directions` vmaps the former
-  over the stars.
-
-Units follow `lumiojax.constants` in the model (km, s TDB past J2000, rad); the catalogue keeps
-the astrometrist's units: parallax in mas, proper motions in mas/yr, standard errors in mas or
-mas/yr, magnitudes in mag. Positions are ICRS (= ICRF axes) at epoch J1991.25.
+The catalogue keeps the astrometrist's units: parallax in mas, proper motions in mas/yr,
+standard errors in mas or mas/yr, magnitudes in mag. Positions are ICRS (= ICRF axes) at epoch
+J1991.25.
 """
 
 from __future__ import annotations
@@ -28,34 +23,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from astropy.time import Time
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from ._types import TDB, Vec3
-from .constants import AU, C_LIGHT, DAY
-from .time import tdb
+from .._types import TDB, Vec3
+from ..lumio import BASELINE
+from .astrometry import star_direction
+from .photometry import v_minus_hp
 
-__all__ = [
-    "Catalog",
-    "Rejection",
-    "load_catalog",
-    "star_direction",
-    "direction_partials",
-    "aberration",
-    "v_minus_hp",
-    "T_HIPPARCOS",
-    "MAS",
-]
-
-# -- Constants (with provenance) -----------------------------------------------------------------
-#: One milliarcsecond in radians.
-MAS = math.pi / (180.0 * 3600.0 * 1000.0)
-#: Julian year [s]: the time unit of the proper motions (IAU; ESA 1997 Vol. 1 §1.2.2).
-JULIAN_YEAR = 365.25 * DAY
-#: Catalogue epoch of I/311 (and I/239), J1991.25, in TDB seconds past J2000. The epoch is
-#: JD 2448349.0625 TT (ESA 1997, Vol. 1 §1.2.3); astropy turns it into TDB (the 1.6 ms TDB−TT
-#: difference moves a star by < 1e-8 mas). Computed once here, at import, on the host.
-T_HIPPARCOS: float = float(tdb(Time(1991.25, format="jyear", scale="tt")))
+__all__ = ["Catalog", "Rejection", "load_catalog"]
 
 # -- The fixed-width layout of hip2.dat ------------------------------------------------------------
 # Bytes (1-based, inclusive) from the I/311 ReadMe, "Byte-by-byte Description of file: hip2.dat";
@@ -79,62 +54,6 @@ _FIELDS: dict[str, tuple[int, int]] = {
 }
 _ASTROMETRY = ("RArad", "DErad", "Plx", "pmRA", "pmDE")
 _N_EXPECTED_I311 = 117_955
-
-# -- Hp -> Johnson V (Bessell 2000) ----------------------------------------------------------------
-# Bessell, M. S. 2000, PASP 112, 961, "The Hipparcos and Tycho photometric system passbands",
-# Table 2 (B–G main-sequence stars and K–M giants): for BT−VT = −0.25, −0.20, …, 2.00 it lists
-# V−VT, Δ(B−V) = (B−V) − (BT−VT) and V−Hp, in mmag. Bessell gives the relation as this table
-# (read off a spline through standard-star data), not as a formula.
-# fmt: off
-_BESSELL_BT_VT = np.round(np.arange(-0.25, 2.0001, 0.05), 3)
-_BESSELL_DBV = 1e-3 * np.array([
-    31, 21, 11, 5, 2, -5, -10, -17, -20, -21, -23, -25, -25, -26, -30, -35, -45, -51, -60, -68,
-    -76, -85, -94, -104, -113, -122, -131, -142, -154, -166, -178, -189, -199, -210, -222, -234,
-    -245, -256, -266, -277, -288, -299, -309, -320, -331, -342,
-])
-_BESSELL_V_HP = 1e-3 * np.array([
-    66, 51, 36, 21, 6, -11, -25, -38, -48, -58, -69, -79, -87, -94, -101, -108, -114, -120, -127,
-    -131, -134, -137, -142, -147, -151, -155, -158, -157, -160, -162, -164, -166, -166, -165,
-    -164, -161, -157, -153, -148, -143, -137, -131, -125, -119, -112, -106,
-])
-# fmt: on
-#: Johnson B−V at Bessell's tabulated points; strictly increasing, so V−Hp is a function of B−V.
-_BESSELL_BV = _BESSELL_BT_VT + _BESSELL_DBV
-#: Range of Johnson B−V covered by Bessell's Table 2 [mag]: [−0.219, 1.658].
-BV_RANGE: tuple[float, float] = (float(_BESSELL_BV[0]), float(_BESSELL_BV[-1]))
-
-
-def v_minus_hp(b_v: ArrayLike) -> np.ndarray:
-    """Johnson V minus Hipparcos Hp as a function of Johnson B−V (Bessell 2000, Table 2).
-
-    V − Hp = f(B − V), with f linearly interpolated in Bessell's (2000, PASP 112, 961) Table 2
-    after re-indexing it from BT−VT to Johnson B−V = (BT−VT) + Δ(B−V). The table's second
-    differences are below 4 mmag, so linear interpolation adds less than 1 mmag to the
-    relation's own scatter (a few hundredths of a magnitude for normal stars; M dwarfs, heavily
-    reddened and peculiar stars deviate more, as Bessell notes).
-
-    **Clamping.** The table covers −0.219 ≤ B−V ≤ 1.658. Outside it, B−V is clamped to the
-    nearest end (V − Hp = +0.066 mag for bluer, −0.106 mag for redder stars). In hip2.dat B−V
-    spans −0.4 to 5.5; the clamped stars are mostly faint red giants and carbon/Mira stars, for
-    which no colour relation is better than a few tenths of a magnitude.
-
-    **Known limitation of the input, not of the relation.** The Hp of the two stars with
-    Hp < 0 is itself off: Sirius (Hp −1.088, B−V 0.009) comes out at V = −1.10 against the
-    ground-based V = −1.46, Canopus at −0.61 against −0.74. Stars with Hp ≥ 0 agree with
-    published V to a few hundredths (tests/test_stars.py). Neither error moves a star across a
-    V = 6 cut.
-
-    **Arguments:**
-
-    - `b_v`: Johnson B−V colour index [mag], any shape.
-
-    **Returns:**
-
-    V − Hp [mag], numpy float64 of the same shape.
-    """
-    b_v = np.asarray(b_v, dtype=np.float64)
-    # np.interp holds the end values outside the table: exactly the documented clamping.
-    return np.interp(b_v, _BESSELL_BV, _BESSELL_V_HP)
 
 
 # -- The catalogue ---------------------------------------------------------------------------------
@@ -440,7 +359,7 @@ def _parse_column(block: np.ndarray, name: str, rows: np.ndarray, bad: dict):
 
 
 def load_catalog(
-    vmax: float | None = 6.0,
+    vmax: float | None = BASELINE.vmax,
     path: str | os.PathLike | None = None,
     strict: bool = False,
 ) -> Catalog:
@@ -595,145 +514,3 @@ def load_catalog(
         v=jnp.asarray(v[sel]),
         rejected=tuple(rejected),
     )
-
-
-# -- Directions (jittable) -------------------------------------------------------------------------
-def _check_scalar(name: str, x) -> None:
-    if jnp.ndim(x) != 0:
-        raise ValueError(
-            f"{name} must be a scalar (one star, one epoch), got shape {jnp.shape(x)}; "
-            "use jax.vmap for many stars, or Catalog.directions"
-        )
-
-
-def star_direction(
-    ra: Float[ArrayLike, ""],
-    dec: Float[ArrayLike, ""],
-    plx: Float[ArrayLike, ""],
-    pm_ra: Float[ArrayLike, ""],
-    pm_dec: Float[ArrayLike, ""],
-    t: TDB,
-    r_obs: Vec3,
-) -> Vec3:
-    """Geometric (astrometric) unit direction to one star at epoch t, from an observer at r_obs.
-
-    The rigorous vector model of the Hipparcos catalogue (ESA 1997, Vol. 1 §1.2.8 and §1.5.5;
-    Butkevich & Lindegren 2014, A&A 570, A62) with linear space motion. With the normal triad at
-    the catalogue epoch T₀ = J1991.25,
-
-        r₀ = (cos δ cos α, cos δ sin α, sin δ),
-        p₀ = (−sin α, cos α, 0),   q₀ = (−sin δ cos α, −sin δ sin α, cos δ),
-
-    the star's barycentric position divided by its distance A/ϖ at T₀ is
-    r₀ + τ (p₀ μα* + q₀ μδ), τ = t − T₀ [Julian years], and the observer at b_O sees it along
-
-        u ∝ r₀ + τ (p₀ μα* + q₀ μδ) − ϖ b_O / A,
-
-    normalised. No division by ϖ occurs, so ϖ ≤ 0 (distant stars with a negative measured
-    parallax) is handled as the catalogue intends.
-
-    Neglected: the radial velocity (I/311 gives none), i.e. perspective acceleration
-    ≈ μ μr τ² with μr = v_r ϖ / A; for α Cen A (v_r = −22 km/s) this is ≈ 0.085" by 2028, for
-    most stars well below 1 mas. Also not applied: aberration (see `aberration`), light
-    deflection, and the star's light-time (as in the Hipparcos model).
-
-    **Arguments:**
-
-    - `ra`, `dec`: α, δ [rad], ICRS at J1991.25 (scalars; vmap for many stars).
-    - `plx`: parallax ϖ [mas].
-    - `pm_ra`: μα* = μα cos δ [mas/yr]; `pm_dec`: μδ [mas/yr].
-    - `t`: epoch [TDB s past J2000].
-    - `r_obs`: the observer's barycentric position b_O [km, ICRF], shape (3,).
-
-    **Returns:**
-
-    Unit vector (3,), ICRF, from the observer to the star, at the epoch t.
-    """
-    for name, x in (("ra", ra), ("dec", dec), ("plx", plx), ("pm_ra", pm_ra),
-                    ("pm_dec", pm_dec), ("t", t)):  # fmt: skip
-        _check_scalar(name, x)
-    if jnp.shape(r_obs) != (3,):
-        raise ValueError(
-            f"r_obs must be one barycentric position of shape (3,) [km], got {jnp.shape(r_obs)}; "
-            "use jax.vmap for many observer positions"
-        )
-    sa, ca = jnp.sin(ra), jnp.cos(ra)
-    sd, cd = jnp.sin(dec), jnp.cos(dec)
-    r0 = jnp.stack([cd * ca, cd * sa, sd])
-    p0 = jnp.stack([-sa, ca, jnp.zeros_like(sa)])
-    q0 = jnp.stack([-sd * ca, -sd * sa, cd])
-    # The normal triad is fixed at T0: the motion is linear in Cartesian space, not along a
-    # great circle, which is what makes the model rigorous over decades.
-    tau = (t - T_HIPPARCOS) / JULIAN_YEAR  # Julian years since J1991.25
-    # Everything scaled by ϖ/A: the star sits at r0 + τ μ, the observer at ϖ b_O / A.
-    x = r0 + (tau * MAS) * (pm_ra * p0 + pm_dec * q0) - (plx * MAS / AU) * jnp.asarray(r_obs)
-    return x / jnp.linalg.norm(x)
-
-
-def direction_partials(
-    ra: Float[ArrayLike, ""],
-    dec: Float[ArrayLike, ""],
-    plx: Float[ArrayLike, ""],
-    pm_ra: Float[ArrayLike, ""],
-    pm_dec: Float[ArrayLike, ""],
-    t: TDB,
-    r_obs: Vec3,
-) -> Float[Array, "3 2"]:
-    """Partial derivatives of `star_direction` with respect to the star's α and δ.
-
-    Forward mode (`jax.jacfwd`) through `star_direction`; well defined everywhere except at the
-    poles (|δ| = π/2, where α is not a coordinate). For a star with no parallax or proper
-    motion the columns are cos δ p₀ and q₀.
-
-    **Arguments:**
-
-    As `star_direction`.
-
-    **Returns:**
-
-    (3, 2) matrix [∂u/∂α, ∂u/∂δ] [1/rad], ICRF.
-    """
-    f = lambda a, d: star_direction(a, d, plx, pm_ra, pm_dec, t, r_obs)
-    du_da, du_dd = jax.jacfwd(f, argnums=(0, 1))(
-        jnp.asarray(ra, dtype=float), jnp.asarray(dec, dtype=float)
-    )
-    return jnp.stack([du_da, du_dd], axis=-1)
-
-
-def aberration(u: Vec3, v_obs: Vec3) -> Vec3:
-    """Apparent direction of a star for a moving observer (special-relativistic aberration).
-
-    Exact special-relativistic aberration, all orders in β = v/c (e.g. Klioner 2003, AJ 125,
-    1580, eq. 29; the form of ERFA's ``eraAb`` without its solar light-deflection term):
-
-        u' = [u/γ + (1 + (u·β)/(1 + 1/γ)) β] / (1 + u·β),   γ = (1 − β²)^(−1/2).
-
-    Use for apparent directions (camera field-of-view checks); `star_direction` stays geometric.
-    For LUMIO (|v| ≈ 30 km/s, β ≈ 1e-4) the shift is up to ≈ 20".
-
-    **Arguments:**
-
-    - `u`: geometric unit direction to the star (3,), ICRF (e.g. from `star_direction`).
-    - `v_obs`: the observer's barycentric velocity [km/s, ICRF], shape (3,).
-
-    **Returns:**
-
-    Apparent unit direction (3,), ICRF.
-    """
-    if jnp.shape(u) != (3,) or jnp.shape(v_obs) != (3,):
-        raise ValueError(
-            f"u and v_obs must have shape (3,), got {jnp.shape(u)} and {jnp.shape(v_obs)}; "
-            "use jax.vmap for many stars"
-        )
-    # Kept out of star_direction: the observer's aberration shifts the star and the lunar limb
-    # behind it alike, so occultation geometry needs none; camera FoV checks need apparent ones.
-    beta = jnp.asarray(v_obs) / C_LIGHT
-    b2 = jnp.dot(beta, beta)
-    beta = eqx.error_if(
-        beta, b2 >= 1.0, "observer speed >= c: v_obs must be in km/s (|v_obs| < 299792.458)"
-    )
-    inv_gamma = jnp.sqrt(1.0 - b2)
-    f = jnp.dot(u, beta)
-    w = inv_gamma * u + (1.0 + f / (1.0 + inv_gamma)) * beta
-    # The exact formula yields a unit vector already; normalising removes rounding only.
-    return w / jnp.linalg.norm(w)

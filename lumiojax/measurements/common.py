@@ -1,0 +1,76 @@
+"""Set-up helpers shared by the radiometric observables (range, Doppler, light time).
+
+Parameter checks, the station set as arrays, the station argument resolved to an index, the
+spacecraft state as a ``(t, params)`` function (`lumiojax.protocols.TrajectoryLike` or a
+callable), and the day/night switch of the ionosphere at a station.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..protocols import TrajectoryLike
+from ..stations import Station, as_station_tuple, station_index
+from . import media as md
+
+__all__ = ["check_params", "station_data", "resolve_station", "as_state_fn", "station_daytime"]
+
+
+def check_params(params, n: int):
+    """Raise `ValueError` unless `params` has the measurement keys and shapes for `n`
+    stations (see `lumiojax.measurements.range`, "Parameters")."""
+    need = ("station_dx", "trop_dry", "trop_wet", "iono_day", "iono_night", "eop")
+    missing = [k for k in need if k not in params]
+    if missing:
+        raise ValueError(
+            f"measurement params lack {missing}; start from "
+            "lumiojax.measurements.default_params(stations) and add the spacecraft's keys"
+        )
+    if jnp.shape(params["station_dx"]) != (n, 3):
+        raise ValueError(
+            f"params['station_dx'] must have shape ({n}, 3) (one ITRS offset per station), got "
+            f"{jnp.shape(params['station_dx'])}"
+        )
+    for k in need[1:5]:
+        if jnp.shape(params[k]) != (n,):
+            raise ValueError(f"params[{k!r}] must have shape ({n},), got {jnp.shape(params[k])}")
+    if set(params["eop"]) != {"xp", "yp", "ut1"}:
+        raise ValueError(f"params['eop'] needs keys xp, yp, ut1; got {sorted(params['eop'])}")
+
+
+def station_data(stations):
+    """ITRS positions (S, 3) [km], latitudes and longitudes (S,) [rad] and heights (S,)
+    [km] of the stations (host-side set-up: numpy but for the positions)."""
+    st = as_station_tuple(stations)
+    return (
+        jnp.stack([s.r_itrs for s in st]),
+        np.radians([s.lat_deg for s in st]),
+        np.radians([s.lon_deg for s in st]),
+        np.asarray([s.alt_km for s in st]),
+    )
+
+
+def resolve_station(station, stations):
+    """`station` as an index into `stations`: a name or `Station` is looked up (host-side);
+    an int (possibly traced) is returned as it is."""
+    if isinstance(station, (str, Station)):
+        return station_index(stations, station)
+    return station
+
+
+def as_state_fn(spacecraft_state):
+    """`spacecraft_state` as a ``(t, params) -> (6,)`` function: a callable is returned as
+    it is; a `lumiojax.protocols.TrajectoryLike` (a `Trajectory`, a reference or file
+    trajectory) becomes ``lambda t, p: traj.state(t)``; anything else raises `ValueError`."""
+    if isinstance(spacecraft_state, TrajectoryLike) and not callable(spacecraft_state):
+        return lambda t, p: spacecraft_state.state(t)  # a Trajectory: fixed, not from params
+    if not callable(spacecraft_state):
+        raise ValueError("spacecraft_state must be a callable (t, params) -> (6,) or a Trajectory")
+    return spacecraft_state
+
+
+def station_daytime(t_r, idx, stations):
+    """Whether it is day (ionosphere day value) at station `idx` of `stations` at `t_r`."""
+    _, _, lon_all, _ = station_data(stations)
+    return md.is_daytime(jnp.asarray(t_r, dtype=float), jnp.asarray(lon_all)[idx])

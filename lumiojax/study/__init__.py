@@ -1,0 +1,69 @@
+"""The paper's study as a pipeline, one stage per module (data flows down the list):
+
+1. `config` — `StudyConfig`: every setting, defaults from the paper's baseline
+   (`lumio.BASELINE`).
+2. `plan` — `plan_arc`: on the reference, fixed: the propagated arc, the radiometric schedule
+   (`stations.build_schedule`), the occultation events of the V < 6 stars
+   (`occultation.find_events`) and the camera rules (`visibility.event_visibility`).
+3. `jacobians` — `arc_jacobians`: autodiff only, two `jax.jacfwd` passes (dynamical parameters
+   through one solve of the variational equations; measurement parameters on the fixed
+   reference; event times by the implicit function theorem), padded to a shared `ArcPadding`.
+   An `ArcJacobians` holds no sigma.
+4. `covariance` — `analyse_arc`, `budget_arc`, `arc_sensitivity`: the configuration's
+   parameter set and noise meet the Jacobians (`estimation.covariance_analysis`,
+   `estimation.ArcSensitivity`); sweeps are `estimation.sweep_arc` over stored Jacobians.
+5. `run` — `prepare_study` (the set-up the CLI, experiments and benchmarks share),
+   `plan_cycles`, `run_study` (every cycle, Tables 4 and 5, media variants, files), with
+   `report` (tables, comparison with the paper) and `figures` (PNG) beside it.
+"""
+
+from ..estimation.jacobians import OCCULTATION as OCCULTATION
+from ..estimation.sensitivity import (
+    METHODS as METHODS,
+    ArcSensitivity as ArcSensitivity,
+    sweep_arc as sweep_arc,
+)
+from ..visibility import REASONS as VISIBILITY_REASONS
+from . import (
+    config as config,
+    covariance as covariance,
+    figures as figures,
+    jacobians as jacobians,
+    plan as plan,
+    report as report,
+    run as run,
+)
+from .config import DOPPLER_MEDIA as DOPPLER_MEDIA, StudyConfig as StudyConfig
+from .covariance import (
+    analyse_arc as analyse_arc,
+    arc_noise as arc_noise,
+    arc_parameters as arc_parameters,
+    arc_sensitivity as arc_sensitivity,
+    budget_arc as budget_arc,
+    consider_crossings as consider_crossings,
+)
+from .jacobians import (
+    ArcJacobians as ArcJacobians,
+    ArcPadding as ArcPadding,
+    arc_jacobians as arc_jacobians,
+    mapping_grid as mapping_grid,
+    with_media as with_media,
+)
+from .plan import ArcPlan as ArcPlan, plan_arc as plan_arc
+from .run import (
+    MEDIA_VARIANTS as MEDIA_VARIANTS,
+    NOISE_SWEEP_S as NOISE_SWEEP_S,
+    SHAPE_SWEEP_KM as SHAPE_SWEEP_KM,
+    VARIANTS as VARIANTS,
+    StudySetup as StudySetup,
+    choose_quick_cycles as choose_quick_cycles,
+    plan_cycles as plan_cycles,
+    prepare_study as prepare_study,
+    run_study as run_study,
+)
+
+__all__ = ["StudyConfig", "ArcPlan", "ArcJacobians", "ArcPadding", "plan_arc", "arc_jacobians",
+           "analyse_arc", "budget_arc", "arc_parameters", "arc_noise", "arc_sensitivity",
+           "sweep_arc", "ArcSensitivity", "with_media", "MEDIA_VARIANTS", "StudySetup",
+           "prepare_study", "plan_cycles", "run_study", "choose_quick_cycles",
+           "consider_crossings", "VISIBILITY_REASONS", "OCCULTATION", "METHODS", "DOPPLER_MEDIA"]

@@ -1,0 +1,71 @@
+"""The study's figures (PNG): σ_R/T/N(t) of one cycle (the paper's Figures 4 and 5) and of all
+analysed cycles (its Figure 6).
+
+Drawn on `matplotlib.figure.Figure` objects and written with their own Agg canvas: no pyplot
+state and no `matplotlib.use`, so writing the study's files never changes the backend of the
+session that runs it (a notebook keeps its inline backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter, ScalarFormatter
+
+from .report import atomic_path
+
+__all__ = ["plot_sigma_rtn", "plot_all_cycles"]
+
+_COMPONENTS = ("R", "T", "N")
+
+
+def _finish(fig, axes, title: str, xlabel: str, path) -> Path:
+    # Legend above the panels (never over the curves), plain tick labels on the log axes
+    # (metres as numbers, not powers of ten), labels, save: the same for every σ_RTN figure.
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize=9)
+    axes[0].set_title(title)
+    for ax in axes:
+        ax.yaxis.set_major_formatter(ScalarFormatter())
+        ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
+    axes[-1].set_xlabel(xlabel)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    return Path(path)
+
+
+def plot_sigma_rtn(path: Path, days, curves: dict, title: str) -> Path:
+    """σ_R/T/N(t) [m] of several scenarios (like the paper's Figures 4 and 5).
+
+    **Arguments:** `days` (grid,) days from the cycle start; `curves` scenario → (grid, 3) [m].
+    """
+    fig = Figure(figsize=(8, 8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    styles = ["-", "--", ":", "-."]
+    for j, (ax, c) in enumerate(zip(axes, _COMPONENTS)):
+        for k, (name, s) in enumerate(curves.items()):
+            ax.semilogy(days, np.asarray(s)[:, j], styles[k % 4], label=name)
+        ax.set_ylabel(f"σ_{c} [m]")
+        ax.grid(True, which="both", alpha=0.3)
+    return _finish(fig, axes, title, "days from cycle start", path)
+
+
+def plot_all_cycles(path: Path, segments: list[tuple], title: str, epoch_utc: str) -> Path:
+    """σ_R/T/N(t) over all analysed cycles on one time axis (like the paper's Figure 6).
+
+    **Arguments:** `segments`: list of ``(days since epoch_utc (grid,), rad (grid, 3) [m],
+    occ (grid, 3) [m])`` per cycle; `epoch_utc`: the epoch the days count from (the first
+    analysed cycle's start, as the axis label states).
+    """
+    fig = Figure(figsize=(10, 8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for j, (ax, c) in enumerate(zip(axes, _COMPONENTS)):
+        for i, (d, rad, occ) in enumerate(segments):
+            ax.semilogy(d, np.asarray(rad)[:, j], "k-", lw=0.8,
+                        label="radiometric" if i == 0 else None)
+            ax.semilogy(d, np.asarray(occ)[:, j], "C3-", lw=0.8,
+                        label="radiometric + occultations" if i == 0 else None)
+        ax.set_ylabel(f"σ_{c} [m]")
+        ax.grid(True, which="both", alpha=0.3)
+    return _finish(fig, axes, title, f"days from {epoch_utc} UTC", path)

@@ -1,0 +1,345 @@
+"""Stage 2 of the study: one arc's Jacobians, by autodiff only, free of every sigma.
+
+The stacked observables — two-way range and Doppler rows, then occultation times — as a
+function of every parameter, differentiated with `jax.jacfwd` in two passes that share nothing
+but the reference: the *dynamical* parameters (initial state, SRP scale, stochastic batches, GM
+of the Earth and Moon) through the propagation — one dense solve of the variational equations
+(`propagation.linearised`), the observables differentiated through its `LinearTrajectory`
+y(t) + Φ(t)·δp at δp = 0, the same Jacobian as `jax.jacfwd` through `propagate` (to 1e-14 on
+cycle 14) at a quarter of the cost — which also gives Φ(t) = ∂x(t)/∂p on the mapping grid; and
+the *measurement* parameters (Moon radius, star directions, stations, media, EOP) on the fixed
+reference trajectory. Event times are differentiated by the implicit function theorem.
+
+Rows are ordered: radiometric rows of the padded schedule (range and Doppler, with their mask),
+then one row per visible occultation event. Noise and a priori sigmas are not here: they enter
+the covariance calls (`study.covariance`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from .. import constants
+from ..compiled import stage
+from ..estimation.jacobians import OCCULTATION, Jacobians
+from ..estimation.parameters import catalogue_star_sigma
+from ..measurements import doppler_2way, range_2way
+from ..measurements.media import IONO_REFERENCE_HZ, dispersive_scale
+from ..measurements.range import default_params as radiometric_params
+from ..occultation import Star, occultation_time
+from ..padding import EVENT_QUANTUM, TRACKING_QUANTUM, pad_index, round_up
+from ..propagation import flatten_names, linearised_split
+from ..stars import T_HIPPARCOS
+from ..stations import DOPPLER, ESTRACK, RANGE
+from .config import DOPPLER_MEDIA, StudyConfig
+from .plan import ArcPlan
+
+__all__ = ["ArcJacobians", "ArcPadding", "arc_jacobians", "with_media", "mapping_grid"]
+
+#: Column-name prefixes of the media parameters (troposphere and ionosphere).
+MEDIA_PREFIXES = ("trop_dry.", "trop_wet.", "iono_day.", "iono_night.")
+#: Column-name prefixes of the ionosphere parameters.
+IONO_PREFIXES = ("iono_day.", "iono_night.")
+
+
+@dataclasses.dataclass
+class ArcJacobians(Jacobians):
+    """One science cycle's `estimation.Jacobians` (no sigmas) and what the study's parameter set
+    and media variants need beside them.
+
+    **Fields:** those of `estimation.jacobians.Jacobians` (`H`, `names`, `kind`, `mask`,
+    `dEdt`, `phi`, `phi_names`, `grid_ts`, `grid_states`), then `hip` (stars observed, in
+    column order), `n_batches` (real stochastic batches: the padded ones of `plan_arc` carry no
+    column), `stations` (names, in the order of the station columns), `star_catalogue_sigma`
+    ((stars, 2) Hipparcos 2 sigmas [rad] at the arc, or None), and the media model the rows were
+    computed with (`iono_reference_hz`, `doppler_media`; see `StudyConfig` and `with_media`).
+    Noise and a priori sigmas come from a `StudyConfig` at the covariance call
+    (`study.covariance`).
+    """
+
+    hip: np.ndarray
+    n_batches: int
+    stations: tuple
+    star_catalogue_sigma: np.ndarray | None
+    iono_reference_hz: float = IONO_REFERENCE_HZ
+    doppler_media: str = "rate"
+
+
+@dataclasses.dataclass(frozen=True)
+class ArcPadding:
+    """Padded sizes shared by the arcs of a study, so that one compilation serves them all.
+
+    **Fields:** `n_tracking` (rows per radiometric observable: range rows = Doppler rows),
+    `n_events` (occultation rows), `n_grid` (mapping epochs). The stochastic batch count is
+    the plan's (`plan_arc(n_batches=…)`).
+    """
+
+    n_tracking: int
+    n_events: int
+    n_grid: int
+
+    @classmethod
+    def for_plans(cls, plans, config: StudyConfig = StudyConfig()) -> ArcPadding:
+        """The smallest padding holding every plan in `plans` (rounded up, so a few more arcs
+        fit the same shapes)."""
+        plans = list(plans)
+        n_tr = max(int(np.sum(np.asarray(p.schedule.kind)[np.asarray(p.schedule.mask)] == RANGE))
+                   for p in plans)
+        n_ev = max(int(p.events["t"].size) for p in plans)
+        n_grid = max(mapping_grid(p.t0, p.t1, config.grid_step_s).size for p in plans)
+        return cls(round_up(n_tr, TRACKING_QUANTUM),
+                   round_up(n_ev, EVENT_QUANTUM) if n_ev else 0, n_grid)
+
+
+def mapping_grid(t0: float, t1: float, step: float) -> np.ndarray:
+    """The mapping grid of one arc: every `step` seconds from `t0`, and `t1` [TDB s]."""
+    grid = np.arange(t0, t1, step)
+    return np.append(grid, t1) if grid[-1] < t1 else grid
+
+
+def _measurement_names(flat: list[str], stations: tuple[str, ...]) -> list[str]:
+    # radiometric parameter arrays are indexed by station: rename them to the estimation scheme
+    out = []
+    for n in flat:
+        head, _, rest = n.partition("[")
+        if head == "station_dx":
+            i, j = rest.rstrip("]").split(",")
+            out.append(f"station.{stations[int(i)]}[{j}]")
+        elif head in ("trop_dry", "trop_wet", "iono_day", "iono_night"):
+            out.append(f"{head}.{stations[int(rest.rstrip(']'))]}")
+        else:
+            out.append(n)
+    return out
+
+
+def _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations, media_model):
+    """Stacked observables: range rows, Doppler rows, occultation times (all padded).
+    `media_model`: (ionosphere reference frequency [Hz], media in Doppler), static."""
+    f_ref, doppler_media = media_model
+    ctx = dict(spacecraft_state=traj, eph=eph, eo=eo, stations=stations, iono_reference_hz=f_ref)
+    # Range and Doppler rows are evaluated separately (a vmapped cond would run both).
+    rng = jax.vmap(lambda t, s: range_2way(pm, t, s, **ctx))(arc["t_range"], arc["s_range"])
+    dop = jax.vmap(lambda t, s: doppler_2way(pm, t, s, media=doppler_media, **ctx))(
+        arc["t_doppler"], arc["s_doppler"])
+    if arc["lower"].shape[0] == 0:
+        return jnp.concatenate([rng, dop])
+    # Tangent-plane offsets: α* = Δα cos δ (east) and δ (north), as the estimation names.
+    ra = arc["ra"] + dra / jnp.cos(arc["dec"])
+    dec = arc["dec"] + ddec
+
+    def occ(a, d, plx, pmr, pmd, lo, hi):
+        return occultation_time(traj, eph, Star(a, d, plx, pmr, pmd), radius, lo, hi).t
+
+    times = jax.vmap(occ)(ra, dec, arc["parallax"], arc["pm_ra"], arc["pm_dec"], arc["lower"],
+                          arc["upper"])
+    return jnp.concatenate([rng, dop, times])
+
+
+def _with_primal(f):
+    def g(x):
+        out = f(x)
+        return out, out
+
+    return g
+
+
+def _merge_dynamical(base, sub):
+    # The free dynamical parameters into the model's: a subset of the GMs, the rest whole.
+    return {**base, **sub, "gm": {**base["gm"], **sub["gm"]}}
+
+
+@stage("study.dynamical_jacobian")
+def _dynamical_jacobian(dyn, free, t0, t1, grid, arc, eph, eo, stations, options,
+                        media_model):
+    # Pass 1: everything the dynamics touches. One dense solve of the variational equations
+    # gives y(t) and Φ(t) = ∂y(t)/∂x for every column x; the observables are differentiated
+    # (jax.jacfwd) through the trajectory y(t) + Φ(t)·dx at dx = 0, which is the Jacobian
+    # through the propagation without carrying each column through the solver.
+    base = dyn.default_params()
+    pm0 = radiometric_params(stations)
+    zeros = jnp.zeros(arc["lower"].shape[0])
+    lin = linearised_split(dyn, free, base, t0, t1, _merge_dynamical, options)
+
+    def h(dx):
+        traj = eqx.tree_at(lambda tr: tr.dp, lin, dx)
+        obs = _observables(traj, pm0, constants.R_MOON, zeros, zeros, arc, eph, eo, stations,
+                           media_model)
+        return obs, traj.states(grid)
+
+    (H, phi), (obs, states) = jax.jacfwd(_with_primal(h), has_aux=True)(lin.dp)
+    return H, phi, states
+
+
+@stage("study.measurement_jacobian")
+def _measurement_jacobian(traj, free, arc, eph, eo, stations, media_model):
+    # Pass 2: measurement parameters on the fixed reference trajectory.
+    x, unravel = ravel_pytree(free)
+
+    def h(x):
+        pm, radius, dra, ddec = unravel(x)
+        return _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations, media_model)
+
+    return jax.jacfwd(h)(x)
+
+
+def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
+                  padding: ArcPadding | None = None) -> ArcJacobians:
+    """The Jacobians of one arc's observables and of its state on the mapping grid.
+
+    See the module docstring: two `jax.jacfwd` passes, dynamical parameters through the
+    propagation, measurement parameters on the fixed reference. Rows, events and grid epochs are
+    padded to `padding` (masked rows; repeated epochs) so that every arc of a study runs the same
+    compiled program; stochastic batches after the arc's end (padding of `plan_arc`) are dropped
+    from the columns.
+
+    **Arguments:**
+
+    - `plan`: the `ArcPlan` from `plan_arc`.
+    - `eph`, `eo`, `catalog`, `config`: as `plan_arc`.
+    - `padding`: the shared `ArcPadding` (default: this plan's own, `ArcPadding.for_plans`).
+
+    **Returns:**
+
+    An `ArcJacobians`.
+    """
+    dyn, t0, t1 = plan.dynamics, plan.t0, plan.t1
+    sch, ev = plan.schedule, plan.events
+    pad = ArcPadding.for_plans([plan], config) if padding is None else padding
+    st_names = tuple(sch.stations)
+    stations = tuple(ESTRACK[n] for n in st_names)
+    grid = mapping_grid(t0, t1, config.grid_step_s)
+    n_grid = grid.size
+    if n_grid > pad.n_grid:
+        raise ValueError(f"arc {plan.number} needs {n_grid} grid epochs, padding has {pad.n_grid}")
+    grid_p = np.concatenate([grid, np.full(pad.n_grid - n_grid, grid[-1])])
+
+    kind_s, mask_s = np.asarray(sch.kind), np.asarray(sch.mask)
+    ir = np.flatnonzero((kind_s == RANGE) & mask_s)
+    idp = np.flatnonzero((kind_s == DOPPLER) & mask_s)
+    n_ev = int(ev["t"].size)
+    if ir.size > pad.n_tracking or idp.size > pad.n_tracking or n_ev > pad.n_events:
+        raise ValueError(
+            f"arc {plan.number} ({ir.size} tracking samples, {n_ev} events) does not fit the "
+            f"padding {pad}; build it with ArcPadding.for_plans over all arcs"
+        )
+    rr, rd = pad_index(ir.size, pad.n_tracking), pad_index(idp.size, pad.n_tracking)
+    t_rx, s_rx = np.asarray(sch.t_receive), np.asarray(sch.station)
+    arc = {"t_range": jnp.asarray(t_rx[ir][rr]), "s_range": jnp.asarray(s_rx[ir][rr]),
+           "t_doppler": jnp.asarray(t_rx[idp][rd]), "s_doppler": jnp.asarray(s_rx[idp][rd])}
+    re = pad_index(n_ev, pad.n_events) if n_ev else np.zeros(0, dtype=int)
+    if n_ev:
+        stars = catalog.select(np.asarray(ev["star"], dtype=int)[re])
+        arc.update(ra=stars.ra, dec=stars.dec, parallax=stars.parallax, pm_ra=stars.pm_ra,
+                   pm_dec=stars.pm_dec)
+    arc.update(lower=jnp.asarray(np.asarray(ev["lower"])[re]),
+               upper=jnp.asarray(np.asarray(ev["upper"])[re]))
+    m_ev = re.size
+    p_meas0 = radiometric_params(stations)
+    base = dyn.default_params()
+
+    # -- pass 1: dynamical parameters through the propagation ------------------------------
+    free_dyn = (jnp.asarray(plan.y0), {"gm": {"earth": base["gm"]["earth"],
+                                               "moon": base["gm"]["moon"]},
+                                        "srp_scale": jnp.asarray(plan.srp_scale),
+                                        "stochastic": base["stochastic"]})
+    H_dyn, phi, states = _dynamical_jacobian(
+        dyn, free_dyn, jnp.asarray(t0), jnp.asarray(t1), jnp.asarray(grid_p), arc, eph, eo,
+        stations, config.solver_options, config.media_model)
+    names_all = flatten_names({"y0": free_dyn[0]}) + flatten_names(free_dyn[1])
+    # Stochastic batches starting at or after t1 are padding: no observable or state sees them.
+    # A mask with the structure of the free parameters, flattened in the columns' order.
+    edges = np.asarray(dyn.stochastic_edges)
+    real_batch = edges[:-1] < t1
+    n_used = int(np.sum(real_batch))
+    used = {**jax.tree.map(lambda x: np.ones(np.shape(x), dtype=bool), free_dyn[1]),
+            "stochastic": np.broadcast_to(real_batch[:, None],
+                                          np.shape(free_dyn[1]["stochastic"]))}
+    column_used = np.concatenate([np.ones(np.size(free_dyn[0]), dtype=bool)]
+                                 + [np.ravel(u) for u in jax.tree.leaves(used)])
+    keep = np.flatnonzero(column_used)
+    names_dyn = [names_all[i] for i in keep]
+    H_dyn, phi = np.asarray(H_dyn)[:, keep], np.asarray(phi)[:n_grid][:, :, keep]
+    states = np.asarray(states)[:n_grid]
+
+    # -- pass 2: measurement parameters on the fixed reference -----------------------------
+    free_meas = (p_meas0, jnp.asarray(constants.R_MOON), jnp.zeros(m_ev), jnp.zeros(m_ev))
+    H_meas = np.asarray(_measurement_jacobian(plan.trajectory, free_meas, arc, eph, eo, stations,
+                                              config.media_model))
+    n_pm = len(flatten_names(p_meas0))
+    names_pm = _measurement_names(flatten_names(p_meas0), st_names)
+    hips = np.asarray(ev["hip"], dtype=int)
+    uniq, first = np.unique(hips, return_index=True)
+    # One star seen in several events is one parameter: sum its (real) event columns.
+    cols = [H_meas[:, : n_pm], H_meas[:, n_pm : n_pm + 1]]
+    star_names = []
+    ra_cols = H_meas[:, n_pm + 1 : n_pm + 1 + m_ev][:, :n_ev]
+    dec_cols = H_meas[:, n_pm + 1 + m_ev :][:, :n_ev]
+    for hip in uniq:
+        sel = hips == hip
+        cols += [ra_cols[:, sel].sum(axis=1, keepdims=True),
+                 dec_cols[:, sel].sum(axis=1, keepdims=True)]
+        star_names += [f"star.{hip}.ra", f"star.{hip}.dec"]
+    H = np.concatenate([H_dyn] + cols, axis=1)
+    names = names_dyn + names_pm + ["moon_radius"] + star_names
+
+    nt = pad.n_tracking
+    kind = np.concatenate([np.full(nt, RANGE), np.full(nt, DOPPLER), np.full(m_ev, OCCULTATION)])
+    real = lambda n, size: np.arange(size) < n  # noqa: E731
+    mask = np.concatenate([real(ir.size, nt), real(idp.size, nt), real(n_ev, m_ev)])
+    dEdt = np.concatenate([np.ones(2 * nt), np.asarray(ev["dEdt"])[re]])
+    star_sig = None
+    if uniq.size:
+        # Hipparcos 2 sigmas propagated from J1991.25 to the arc with the proper-motion errors.
+        obs = catalog.select(np.asarray(ev["star"], dtype=int)[first])
+        years = (t0 - T_HIPPARCOS) / (365.25 * constants.DAY)
+        star_sig = np.stack([
+            catalogue_star_sigma(np.asarray(obs.e_ra), np.asarray(obs.e_pm_ra), years),
+            catalogue_star_sigma(np.asarray(obs.e_dec), np.asarray(obs.e_pm_dec), years),
+        ], axis=1)
+    return ArcJacobians(H, names, kind, mask, dEdt, phi, names_dyn, grid, states, uniq, n_used,
+                        st_names, star_sig, float(config.iono_reference_hz),
+                        config.doppler_media)
+
+
+def with_media(j: ArcJacobians, *, iono_reference_hz: float | None = None,
+               doppler_media: str | None = None) -> ArcJacobians:
+    r"""The same Jacobians under another media model, without recomputing anything (the Doppler
+    noise is a covariance setting: `StudyConfig.doppler_sigma_km_s`).
+
+    - Ionosphere reference frequency $f_a \to f_b$: each leg's delay is $z_{ref}(f_{ref}/f)^2$,
+      so the partial with respect to $z_b$ is $(f_b/f_a)^2$ times the one w.r.t. $z_a$; the
+      ionosphere columns are scaled by that factor (the a priori sigma stays Table 3's, now read
+      at $f_b$).
+    - ``doppler_media="none"`` from ``"rate"``: the media columns of the Doppler rows are zeroed
+      (a media delay then enters range only). The reverse needs the rates: recompute with
+      `arc_jacobians` and ``StudyConfig(doppler_media="rate")``.
+
+    Arguments left as None keep `j`'s value. The media columns equal those `arc_jacobians`
+    computes under the new settings to round-off; the other columns of the Doppler rows differ
+    by the media's second-order dependence on the geometry (a media delay's partial with
+    respect to a station or spacecraft position, through the elevation: ≲ 1e-6 of the column,
+    tested), which is neglected.
+    """
+    H = np.array(j.H, dtype=float)
+    f_new = j.iono_reference_hz if iono_reference_hz is None else float(iono_reference_hz)
+    media_new = j.doppler_media if doppler_media is None else doppler_media
+    if media_new not in DOPPLER_MEDIA:
+        raise ValueError(f"doppler_media={media_new!r}: use one of {DOPPLER_MEDIA}")
+    iono = np.array([n.startswith(IONO_PREFIXES) for n in j.names])
+    H[:, iono] *= dispersive_scale(f_new, j.iono_reference_hz)
+    if media_new != j.doppler_media:
+        if media_new == "rate":
+            raise ValueError("these Jacobians were computed without media in the Doppler rows; "
+                             "recompute them with arc_jacobians(config=StudyConfig("
+                             "doppler_media='rate'))")
+        media = np.array([n.startswith(MEDIA_PREFIXES) for n in j.names])
+        H[np.ix_(j.kind == DOPPLER, media)] = 0.0
+    return dataclasses.replace(j, H=H, iono_reference_hz=f_new, doppler_media=media_new)
+
+
