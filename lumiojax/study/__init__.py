@@ -14,7 +14,8 @@
    `estimation.ArcSensitivity`); sweeps are `estimation.sweep_arc` over stored Jacobians.
 5. `run` — `prepare_study` (the set-up the CLI, experiments and benchmarks share),
    `plan_cycles`, `run_study` (every cycle, Tables 4 and 5, media variants, files), with
-   `report` (tables, comparison with the paper) and `figures` (PNG) beside it.
+   `report` (tables, comparison with the paper) and `figures` (PNG; imported where figures are
+   written, so `import lumiojax.study` does not load matplotlib) beside it.
 """
 
 from ..estimation.jacobians import OCCULTATION as OCCULTATION
@@ -27,7 +28,6 @@ from ..visibility import REASONS as VISIBILITY_REASONS
 from . import (
     config as config,
     covariance as covariance,
-    figures as figures,
     jacobians as jacobians,
     plan as plan,
     report as report,

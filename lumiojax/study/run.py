@@ -25,7 +25,7 @@ from ..estimation.sensitivity import sweep_arc
 from ..forces.stochastic import batch_edges
 from ..lumio import BASELINE
 from ..measurements.media import S_BAND_REFERENCE_HZ as _S, X_BAND_REFERENCE_HZ as _X
-from . import figures, report
+from . import report
 from .config import StudyConfig
 from .covariance import analyse_arc, arc_sensitivity, budget_arc, consider_crossings
 from .jacobians import ArcPadding, arc_jacobians, with_media
@@ -200,6 +200,7 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
 
     from ..lumio import published_results
     from ..time import utc_iso
+    from . import figures  # matplotlib (~2 s to import) only where figures are written
 
     out = Path(out_dir)
     timings = {}
