@@ -7,6 +7,15 @@ Repeated in the vector field they cost more than the point-mass model itself, be
 a host callback that XLA may neither fuse nor deduplicate (the variational equations evaluate
 the field three times per stage). `unchecked()` turns them off while the vector field is
 traced; a position at a body's centre still ends as the solve's non-finite-state error.
+
+Every check of lumiojax goes through `check` (or `error_if`, which is `check` unless switched
+off). A check whose condition is already known, because it was called outside any
+transformation with concrete inputs (a notebook's ``eph.state("moon", t)``), is made on the
+host, at once: it raises `InputError` with the check's text alone. Under ``jit``, ``vmap`` or
+``grad`` it is an `eqx.error_if`, whose failure `eqx.filter_jit` (every compiled stage of
+lumiojax) re-raises as `equinox.EquinoxRuntimeError` with the text first; under a plain
+``jax.jit`` of the user's, the same text arrives inside JAX's ``CpuCallback error`` (JAX's
+formatting, which lumiojax cannot change: wrap such functions in `eqx.filter_jit`).
 """
 
 from __future__ import annotations
@@ -15,15 +24,37 @@ import contextlib
 import contextvars
 
 import equinox as eqx
+import jax
+import numpy as np
 
-__all__ = ["error_if", "unchecked"]
+__all__ = ["InputError", "check", "error_if", "unchecked"]
 
 _ENABLED = contextvars.ContextVar("lumiojax_runtime_checks", default=True)
 
 
+class InputError(eqx.EquinoxRuntimeError, ValueError):
+    """A check that failed on the host, before any tracing: its message alone, no stack of
+    compiled frames. Both a `ValueError` and an `equinox.EquinoxRuntimeError` (the type the
+    same check raises from inside a compiled program)."""
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
+
+
+def check(x, pred, msg: str):
+    """`x`, after checking that `pred` holds nowhere: `InputError(msg)` at once when `pred` is
+    concrete (no transformation is tracing it), else `eqx.error_if(x, pred, msg)`."""
+    if _traced(pred) or _traced(x):
+        return eqx.error_if(x, pred, msg)
+    if np.any(np.asarray(pred)):
+        raise InputError(msg)
+    return x
+
+
 def error_if(x, pred, msg: str):
-    """`eqx.error_if(x, pred, msg)`, or `x` unchanged while tracing under `unchecked()`."""
-    return eqx.error_if(x, pred, msg) if _ENABLED.get() else x
+    """`check(x, pred, msg)`, or `x` unchanged while tracing under `unchecked()`."""
+    return check(x, pred, msg) if _ENABLED.get() else x
 
 
 @contextlib.contextmanager

@@ -178,6 +178,17 @@ def _as_tdb(t, what: str) -> float:
     return float(t)
 
 
+def _not_a_kernel(path: str, error: Exception) -> ValueError:
+    """The error for a file jplephem cannot read as an SPK kernel (text, truncated, other)."""
+    size = os.path.getsize(path)
+    return ValueError(
+        f"{path} ({size} bytes) is not a readable SPK kernel: jplephem says "
+        f"{type(error).__name__}: {error}. Give a complete JPL .bsp file (DAF/SPK, type 2 or 3 "
+        "segments), e.g. lumiojax.ephemeris.default_kernel_path(); a kernel cut short by an "
+        "interrupted download must be fetched again"
+    )
+
+
 def _load_segment(seg, t_start: float, t_stop: float) -> _Segment:
     init, intlen, coefficients = seg._data  # jplephem layout: (coef, comp, records), reversed
     coefficients = np.asarray(coefficients)[::-1]  # → coefficient k at index k
@@ -348,7 +359,15 @@ class Ephemeris(eqx.Module):
             )
         path = os.fspath(path)
         name = os.path.basename(path)
-        kernel = SPK.open(path)
+        if not os.path.isfile(path):
+            raise FileNotFoundError(
+                f"no SPK kernel at {path}: give the path of a JPL .bsp file (the default DE421 "
+                "is lumiojax.ephemeris.default_kernel_path())"
+            )
+        try:
+            kernel = SPK.open(path)
+        except Exception as e:  # jplephem's own errors on a file that is not a DAF/SPK
+            raise _not_a_kernel(path, e) from e
         try:
             chosen: dict[tuple[int, int], object] = {}
             spans: dict[tuple[int, int], list[tuple[float, float]]] = {}
@@ -373,7 +392,10 @@ class Ephemeris(eqx.Module):
                     f"spans [{lo:.3f}, {hi:.3f}] s TDB ({utc_iso(lo, 0)} .. {utc_iso(hi, 0)} "
                     "UTC); choose a window inside the kernel's coverage or another kernel"
                 )
-            segments = [_load_segment(s, t_start, t_stop) for s in chosen.values()]
+            try:
+                segments = [_load_segment(s, t_start, t_stop) for s in chosen.values()]
+            except (TypeError, ValueError, IndexError, OSError) as e:  # truncated data records
+                raise _not_a_kernel(path, e) from e
             sources = {s.source for s in chosen.values()}
         finally:
             kernel.close()

@@ -592,7 +592,7 @@ def rtn_matrix(r: Vec3, v: Vec3) -> Mat3:
     r = jnp.asarray(r, dtype=float)
     v = jnp.asarray(v, dtype=float)
     h = jnp.cross(r, v)
-    h = eqx.error_if(
+    h = checks.check(
         h,
         jnp.linalg.norm(h) <= 1e-12 * jnp.linalg.norm(r) * jnp.linalg.norm(v),
         "rtn_matrix: r and v are parallel (or zero), so the orbit normal is undefined; "
@@ -650,7 +650,7 @@ def lmrf_matrix(r_sc: Vec3, r_moon: Vec3, r_sun: Vec3) -> Mat3:
     x = _unit(jnp.asarray(r_moon, dtype=float) - r_sc)
     s = _unit(jnp.asarray(r_sun, dtype=float) - r_sc)
     z_raw = s - jnp.dot(s, x) * x
-    z_raw = eqx.error_if(
+    z_raw = checks.check(
         z_raw,
         jnp.linalg.norm(z_raw) < 1e-10,
         "lmrf_matrix: the Sun lies on the spacecraft-Moon line (phase angle 0 or 180 deg), so "

@@ -26,6 +26,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._types import TDB, State6, Vec3
 from .frames import EarthOrientation, itrs_to_gcrs_and_rate
+from .protocols import identity_hash
 
 __all__ = ["GroundObserver", "ELLIPSOIDS", "geodetic_to_itrs"]
 
@@ -99,6 +100,8 @@ class GroundObserver(eqx.Module):
     Implements `lumiojax.protocols.TrajectoryLike`: `t0`, `t1` are the span of its
     `earth_orientation` tables (``t_start``, ``t_stop``), over which `state` is valid.
     """
+
+    __hash__ = identity_hash  # jax.jit(traj.state) works (lumiojax.protocols)
 
     lat_deg: Float[Array, ""]
     lon_deg: Float[Array, ""]

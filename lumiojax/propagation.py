@@ -35,6 +35,7 @@ from jaxtyping import Array, Float
 from . import checks
 from .dynamics import Dynamics, Params
 from .lumio import BASELINE
+from .protocols import identity_hash
 
 __all__ = [
     "LinearTrajectory",
@@ -193,6 +194,8 @@ class Trajectory(eqx.Module):
     **Fields:** `t0`, `t1` [TDB s]; `solution` (the `diffrax.Solution`); `stats` (step counts).
     """
 
+    __hash__ = identity_hash  # jax.jit(traj.state) works (lumiojax.protocols)
+
     t0: Float[Array, ""]
     t1: Float[Array, ""]
     solution: dfx.Solution
@@ -221,11 +224,12 @@ def _arc_epoch(t, t0, t1, what: str):
     if t.ndim != 0:
         raise ValueError(f"{what}.state takes one epoch, got shape {t.shape}; use jax.vmap")
     # Tolerance of 1 µs at the ends keeps float rounding of arc bounds from tripping the check.
-    t = eqx.error_if(
-        t,
-        (t < t0 - 1e-6) | (t > t1 + 1e-6) | ~jnp.isfinite(t),
-        "epoch outside the propagated arc; propagate over an interval that covers it",
-    )
+    msg = "epoch outside the propagated arc; propagate over an interval that covers it"
+    if not any(isinstance(x, jax.core.Tracer) for x in (t, t0, t1)):
+        msg = (f"epoch outside the propagated arc: {float(t):.3f} s TDB is not in "
+               f"[{float(t0):.3f}, {float(t1):.3f}] (or not finite); propagate over an interval "
+               "that covers it")
+    t = checks.check(t, (t < t0 - 1e-6) | (t > t1 + 1e-6) | ~jnp.isfinite(t), msg)
     # Clip only what lies outside (the 1-µs slack): jnp.clip's derivative is 1/2 at a bound,
     # which would halve d state/dt exactly at t0 or t1.
     inside = (t >= t0) & (t <= t1)
@@ -247,6 +251,8 @@ class LinearTrajectory(eqx.Module):
     **Fields:** `t0`, `t1` [TDB s]; `solution` (dense `diffrax.Solution` of the packed
     $(y, \Phi)$); `dp` (the parameter offset, flat, in the order of `linearised`'s names).
     """
+
+    __hash__ = identity_hash  # jax.jit(traj.state) works (lumiojax.protocols)
 
     t0: Float[Array, ""]
     t1: Float[Array, ""]
@@ -397,7 +403,7 @@ def integrate(
     if isinstance(t0, jax.core.Tracer) or isinstance(t1, jax.core.Tracer):
         # Traced epochs: checked in the program, on the value the solve reads (so this message
         # comes before diffrax's own sign check).
-        t1 = eqx.error_if(t1, ~(t1 > t0), "t1 must be after t0: lumiojax propagates forward in "
+        t1 = checks.check(t1, ~(t1 > t0), "t1 must be after t0: lumiojax propagates forward in "
                           "time")
     jump_ts = dynamics.jump_ts
     controller = options.controller(
@@ -405,7 +411,7 @@ def integrate(
         # The error of the state alone sets the steps (the tangent rides along).
         norm=(lambda err: optx.rms_norm(err[:6])) if augmented else optx.rms_norm,
     )
-    state0 = eqx.error_if(state0, ~jnp.all(jnp.isfinite(state0)), "initial state y0 is not finite")
+    state0 = checks.check(state0, ~jnp.all(jnp.isfinite(state0)), "initial state y0 is not finite")
     state0 = _check_tables(dynamics, state0, t0, t1)
     field = dynamics
     if augmented:
@@ -429,14 +435,14 @@ def integrate(
                           (ys[..., :6], ys[..., 6:].reshape(ys.shape[:-1] + (6, n_cols))))
     if throw:
         bad = ~jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jtu.tree_leaves(sol.ys)]))
-        sol = eqx.error_if(
+        sol = checks.check(
             sol,
             sol.result == dfx.RESULTS.max_steps_reached,
             f"propagation used its whole step budget (max_steps={options.max_steps}) before "
             "reaching t1; raise SolverOptions.max_steps, loosen rtol/atol, or check the initial "
             "state (an impact or escape makes steps tiny)",
         )
-        sol = eqx.error_if(
+        sol = checks.check(
             sol,
             bad | (sol.result != dfx.RESULTS.successful),
             "propagation failed: the state became non-finite or the solver stopped (step size "
@@ -467,11 +473,11 @@ def _check_tables(field, x, t0, t1):
     dyn = field.dynamics if isinstance(field, _Variational) else field
     eph = dyn.ephemeris
     bad = (t0 < eph.t_start) | (t1 > eph.t_stop) | ~jnp.isfinite(t0) | ~jnp.isfinite(t1)
-    x = eqx.error_if(x, bad, "the propagation arc [t0, t1] reaches outside the ephemeris: "
+    x = checks.check(x, bad, "the propagation arc [t0, t1] reaches outside the ephemeris: "
                      + eph._window_message)
     eo = dyn.earth_orientation
     if eo is not None:
-        x = eqx.error_if(
+        x = checks.check(
             x, (t0 < eo.t_start) | (t1 > eo.t_stop),
             f"the propagation arc [t0, t1] reaches outside the EarthOrientation span "
             f"[{eo.t_start:.1f}, {eo.t_stop:.1f}] s TDB; rebuild it with "

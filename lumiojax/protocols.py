@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 
 import jax
 
-__all__ = ["TrajectoryLike", "span", "check_trajectory"]
+__all__ = ["TrajectoryLike", "span", "check_trajectory", "identity_hash"]
 
 
 @runtime_checkable
@@ -32,6 +32,19 @@ class TrajectoryLike(Protocol):
     t1: object
 
     def state(self, t): ...
+
+
+def identity_hash(self) -> int:
+    """Hash by identity, for the trajectory classes (``__hash__ = identity_hash``).
+
+    An `equinox.Module` hashes its fields, and a trajectory's fields are arrays, which have no
+    hash; ``traj.state`` is an `equinox` bound method that hashes its module, so
+    ``jax.jit(traj.state)`` failed with ``unhashable type: ArrayImpl``. With this hash it compiles
+    `state` with the trajectory's arrays as constants, as ``jax.jit(lambda t: traj.state(t))``
+    does. Equality stays equinox's (equal trees); two equal trajectories hash differently,
+    which only costs a cache miss.
+    """
+    return id(self)
 
 
 def check_trajectory(obj, what: str = "trajectory") -> TrajectoryLike:

@@ -90,6 +90,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from . import checks
 from ._types import Vec3
 from .constants import R_MOON
 from .frames import lmrf_matrix
@@ -217,7 +218,7 @@ def _check_inputs(r_sc, v_sc, r_moon, r_sun, r_earth, u_star, vmag):
     u = out[-1]
     # An error, not a silent normalisation: a non-unit u_star is almost always a position or an
     # unnormalised sum passed by mistake, and normalising it would hide that.
-    out[-1] = eqx.error_if(
+    out[-1] = checks.check(
         u,
         jnp.abs(jnp.linalg.norm(u) - 1.0) > _UNIT_TOL,
         f"u_star must be a unit vector (| |u| - 1 | <= {_UNIT_TOL}); pass the star's "
@@ -377,7 +378,7 @@ def event_visibility_smooth(
             f"sharpness must be > 0, got {sharpness}; larger is closer to the hard rule"
         )
     sharpness = jnp.asarray(sharpness, dtype=float)
-    sharpness = eqx.error_if(
+    sharpness = checks.check(
         sharpness, ~(sharpness > 0), "sharpness must be > 0; larger is closer to the hard rule"
     )
     r_sc, v_sc, r_moon, r_sun, r_earth, u_star, vmag = _check_inputs(
@@ -466,7 +467,7 @@ def smooth_exclusion_weight(
         raise ValueError(f"sharpness must be > 0, got {sharpness}; larger is closer to the hard "
                          "rule")
     k = jnp.asarray(sharpness, dtype=float)
-    k = eqx.error_if(k, ~(k > 0), "sharpness must be > 0; larger is closer to the hard rule")
+    k = checks.check(k, ~(k > 0), "sharpness must be > 0; larger is closer to the hard rule")
     excl = jnp.asarray(exclusion_deg, dtype=float) * _DEG
     logw = (jax.nn.log_sigmoid(k * (jnp.asarray(sun_angle) - excl) / _DEG)
             + jax.nn.log_sigmoid(k * (jnp.asarray(earth_angle) - excl) / _DEG))
@@ -530,7 +531,7 @@ def moon_disc_margin(
     The margin [rad], same shape as `distance`.
     """
     d = jnp.asarray(distance, dtype=float)
-    d = eqx.error_if(
+    d = checks.check(
         d, jnp.any(d <= R_MOON), f"distance must exceed the Moon's radius {R_MOON} km"
     )
     return 0.5 * rules.fov_deg * _DEG - jnp.arcsin(R_MOON / d)

@@ -7,19 +7,19 @@ arguments* wherever that lets one compiled program serve several tests:
 - `eph`, `earth_orientation`, `catalog`: DE421 over the LUMIO period ± 30 days, the Earth
   orientation over the same window (the study's own, `study.prepare_study`), the V < 6
   Hipparcos catalogue.
-- The synthetic 3-day arc (`SYNTHETIC_T0`, `synthetic_state`) planned and differentiated with
-  `QUICK` (degree 2/4 fields, 30-min grid) in three shapes:
+- The synthetic arc (`SYNTHETIC_T0`, `synthetic_state`), as long as the command-line test's
+  cycle `CLI_CYCLE` (4.78 days), planned and differentiated with `QUICK` (degree 2/4 fields,
+  30-min grid) in two shapes:
 
-  * `study_arc`: padded to the stochastic batch count and `ArcPadding` that ``lumiojax study``
-    gives its cycle `CLI_CYCLE` (`study_shapes`), so `tests/test_study.py`,
+  * `study_arc`: its own batch count and padding, which are those ``lumiojax study --cycles
+    CLI_CYCLE`` gives that cycle (`study_shapes`; checked), so `tests/test_study.py`,
     `tests/test_sweeps.py` and the command-line run of `tests/test_cli.py` share one compiled
-    propagation, visibility pass and pair of Jacobian passes;
-  * `study_arc_unpadded`: the plan's own batch count and padding (the reference of the padding
-    test);
+    propagation, visibility pass and pair of Jacobian passes, and the padding test's unpadded
+    reference is that same computation;
   * `padded_arc`: `WIDE_EXTRA_BATCHES` more batches than the arc needs and `wide_padding`
     (more rows, events and grid epochs than any synthetic arc here needs), the same shapes as
-    `experiments_arc` (`tests/test_experiments.py`'s arc with candidate rows), which shares
-    its compilation.
+    `experiments_arc` (`tests/test_experiments.py`'s 3-day arc with candidate rows), which
+    shares its compilation.
 
   Every test-side `plan_arc` / `arc_jacobians` / `ArcPadding` construction is in this file.
 - `quick_study_command`: ``lumiojax study`` with the `QUICK` force model (see its docstring).
@@ -38,9 +38,8 @@ from lumiojax.time import tdb
 
 #: Start of the synthetic 3-day arc (as experiments/_common.SYNTHETIC_T0_UTC).
 SYNTHETIC_T0 = tdb("2028-01-01T00:00:00")
-SYNTHETIC_DAYS = 3.0
-#: The science cycle the command-line test analyses (4.8 days of the packaged reference): its
-#: padding holds the synthetic arc, so the two share one compilation.
+#: The science cycle the command-line test analyses (4.78 days of the packaged reference): the
+#: synthetic arc is as long, so the two have the same shapes and share one compilation.
 CLI_CYCLE = 16
 #: Stochastic batches beyond the arc's own in `padded_arc` and `experiments_arc`.
 WIDE_EXTRA_BATCHES = 4
@@ -64,6 +63,38 @@ def _quiet(f, *args, **kwargs):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return f(*args, **kwargs)
+
+
+# -- scheduling across pytest-xdist workers ------------------------------------------------------
+#: Modules that share the synthetic arc's session fixtures (`study_arc`, `study_arc_unpadded`,
+#: `experiments_arc`): one worker runs them all, so those compilations happen once.
+SYNTHETIC_ARC_MODULES = ("test_cli", "test_experiments", "test_study", "test_sweeps")
+#: The groups that take longest (seconds on the 2-core host, compilation included), started
+#: first so that neither worker is left with a long group at the end; the rest follow in
+#: collection order.
+LONGEST_FIRST = ("synthetic_arc", "test_dynamics", "test_occultation", "test_radiometric",
+                 "test_reference", "test_external", "test_estimation")
+
+
+def xdist_group(module: str) -> str:
+    """The pytest-xdist group of a test module: one per module (its module-scoped fixtures are
+    built on one worker), `SYNTHETIC_ARC_MODULES` together."""
+    return "synthetic_arc" if module in SYNTHETIC_ARC_MODULES else module
+
+
+def pytest_collection_modifyitems(config, items):
+    # Every test gets its module's group (``--dist loadgroup`` in pyproject.toml's addopts keeps a
+    # group on one worker); the longest groups run first (``--no-loadscope-reorder`` keeps this
+    # order). Within a group, and without xdist, the order is pytest's own.
+    rank = {g: i for i, g in enumerate(LONGEST_FIRST)}
+    for item in items:
+        group = xdist_group(item.path.stem)
+        item.add_marker(pytest.mark.xdist_group(group))
+        item.stash[_GROUP] = group
+    items.sort(key=lambda item: rank.get(item.stash[_GROUP], len(rank)))
+
+
+_GROUP = pytest.StashKey[str]()
 
 
 # -- tables ------------------------------------------------------------------------------------
@@ -134,31 +165,39 @@ def arc_tools(eph, earth_orientation, catalog):
 
 @pytest.fixture(scope="session")
 def study_shapes():
-    """``(n_batches, ArcPadding)`` that ``lumiojax study --cycles CLI_CYCLE`` uses with `QUICK`:
-    the packaged reference's padded batch count and the padding of that cycle's plan."""
+    """``(duration [s], n_batches, ArcPadding)`` of cycle `CLI_CYCLE` as ``lumiojax study
+    --cycles CLI_CYCLE`` plans it with `QUICK` (`plan_cycles` pads the cycles it plans to the
+    longest of them: here, its own batch count)."""
     from lumiojax.study import ArcPadding, plan_cycles, prepare_study
 
     setup = _quiet(prepare_study, QUICK)
-    plans = _quiet(plan_cycles, setup, [CLI_CYCLE])
-    return setup.n_batches, ArcPadding.for_plans(plans.values(), QUICK)
+    plan = _quiet(plan_cycles, setup, [CLI_CYCLE])[CLI_CYCLE]
+    return (plan.t1 - plan.t0, plan.dynamics.stochastic_edges.size - 1,
+            ArcPadding.for_plans([plan], QUICK))
 
 
 @pytest.fixture(scope="session")
 def study_arc(synthetic_state, arc_tools, study_shapes):
-    """``(plan, J)`` of the synthetic arc in the command line's shapes (`study_shapes`)."""
+    """``(plan, J)`` of the synthetic arc (as long as cycle `CLI_CYCLE`) with its own batch count
+    and padding: the command line's shapes for that cycle, checked here, so that the two share
+    one compilation."""
+    from lumiojax.study import ArcPadding
+
     plan, jacobians = arc_tools
-    n_batches, padding = study_shapes
-    p = plan(1, SYNTHETIC_T0, SYNTHETIC_T0 + SYNTHETIC_DAYS * 86400.0, synthetic_state,
-             n_batches=n_batches)
-    return p, jacobians(p, padding)
+    duration, n_batches, padding = study_shapes
+    p = plan(1, SYNTHETIC_T0, SYNTHETIC_T0 + duration, synthetic_state)
+    own = (p.dynamics.stochastic_edges.size - 1, ArcPadding.for_plans([p], QUICK))
+    assert own == (n_batches, padding), (
+        f"the synthetic arc's own shapes {own} are no longer cycle {CLI_CYCLE}'s "
+        f"{(n_batches, padding)}: the command-line test would compile its own Jacobians")
+    return p, jacobians(p)
 
 
 @pytest.fixture(scope="session")
-def study_arc_unpadded(synthetic_state, arc_tools):
-    """``(plan, J)`` of the synthetic arc with its own batch count and padding."""
-    plan, jacobians = arc_tools
-    p = plan(1, SYNTHETIC_T0, SYNTHETIC_T0 + SYNTHETIC_DAYS * 86400.0, synthetic_state)
-    return p, jacobians(p)
+def study_arc_unpadded(study_arc):
+    """``(plan, J)`` of the synthetic arc with its own batch count and padding: `study_arc`
+    itself (its own shapes are the command line's)."""
+    return study_arc
 
 
 @pytest.fixture(scope="session")

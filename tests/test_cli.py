@@ -117,5 +117,11 @@ def test_study_one_cycle(tmp_path, capsys, quick_study_command):
         "limb/hipparcos", "radius/hipparcos", "limb/paper", "radius/paper"}
     md = (tmp_path / "comparison.md").read_text()
     assert "| paper | 9.08 | 6.55 | 0.72 |" in md and "Table 5" in md
-    for png in ("sigma_rtn_all_cycles.png", f"sigma_rtn_cycle{int(cycle):02d}_richest.png"):
+    # One cycle is the richest and the poorest: one figure of it (not two copies), and the
+    # all-cycles figure.
+    one = f"sigma_rtn_cycle{int(cycle):02d}.png"
+    assert {p.name for p in tmp_path.glob("*.png")} == {one, "sigma_rtn_all_cycles.png"}
+    assert s["figures"] == {"richest": one, "poorest": one, "all": "sigma_rtn_all_cycles.png"}
+    for png in ("sigma_rtn_all_cycles.png", one):
         assert (tmp_path / png).stat().st_size > 10_000
+    assert f"**cycle {cycle} (richest and poorest)**" in md

@@ -72,6 +72,20 @@ def test_every_trajectory_is_trajectory_like(trajectories, name):
     assert np.all(np.isfinite(np.asarray(traj.state(0.5 * (got[0] + got[1])))))
 
 
+@pytest.mark.parametrize("name", ["Trajectory", "LinearTrajectory", "ReferenceTrajectory",
+                                  "FileTrajectory", "GroundObserver"])
+def test_jax_jit_of_the_bound_state(trajectories, name):
+    # Issue 21: jax.jit(traj.state) failed with "unhashable type: ArrayImpl" (an equinox bound
+    # method hashes its module's array fields). It now compiles with the arrays as constants,
+    # like jax.jit(lambda t: traj.state(t)), and gives the eager state (to rounding: XLA fuses
+    # the compiled arithmetic differently).
+    traj, (a, b) = trajectories[name]
+    t = 0.5 * (float(a) + float(b))
+    np.testing.assert_allclose(np.asarray(jax.jit(traj.state)(t)), np.asarray(traj.state(t)),
+                               rtol=1e-12, atol=0)
+    assert hash(traj) == hash(traj) and hash(traj.state) == hash(traj.state)
+
+
 def test_propagated_classes(trajectories):
     assert isinstance(trajectories["Trajectory"][0], Trajectory)
     assert isinstance(trajectories["LinearTrajectory"][0], LinearTrajectory)

@@ -473,5 +473,7 @@ def test_with_propagated_trajectory(eph, eo, k_scale):
     ctx = dict(spacecraft_state=traj, eph=eph, eo=eo)
     rho = float(M.range_2way(p, T0 + 0.5 * DAY, "NEW_NORCIA", **ctx))
     assert 3e5 < rho < 5e5
-    with pytest.raises(Exception, match="outside the propagated arc"):
+    # (the light-time solution's own message: tests/test_reliability.py)
+    with pytest.raises(Exception, match="spacecraft epoch of a two-way observation .* is outside "
+                                        "the trajectory's span"):
         jax.block_until_ready(M.range_2way(p, T0 + 2 * DAY, "NEW_NORCIA", **ctx))

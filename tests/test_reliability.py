@@ -176,3 +176,135 @@ def test_propagate_checks_its_span_for_arrays_too(eph):
     f = eqx.filter_jit(lambda a, b: propagate(dyn, y0, a, b).solution.ys)
     with pytest.raises(Exception, match="t1 must be after t0"):
         f(jnp.asarray(t0), jnp.asarray(t0 - 10.0))
+
+
+# -- epoch outside the ephemeris: message buried in `CpuCallback error` / a 2.6 KB Equinox error --
+def test_epoch_outside_the_ephemeris_is_refused_on_the_host_with_the_text_alone(eph):
+    import equinox as eqx
+    import jax
+
+    from lumiojax.checks import InputError
+
+    text = "epoch outside the loaded ephemeris window"
+    t = eph.t_stop + 86400.0
+    # Eagerly (concrete epoch): checked on the host before anything is traced; the message is
+    # the check's text alone, and the error is a ValueError as well as an EquinoxRuntimeError.
+    with pytest.raises(InputError) as e:
+        eph.state("moon", t, "earth")
+    assert str(e.value).startswith(text) and "stack" not in str(e.value)
+    assert isinstance(e.value, ValueError) and isinstance(e.value, eqx.EquinoxRuntimeError)
+    # Under eqx.filter_jit (every compiled stage of lumiojax) the text comes first.
+    with pytest.raises(eqx.EquinoxRuntimeError) as e:
+        eqx.filter_jit(lambda x: eph.state("moon", x, "earth"))(jnp.asarray(t))
+    first = [ln for ln in str(e.value).splitlines() if "EquinoxRuntimeError" in ln][0]
+    assert text in first
+    # Under a plain jax.jit the text arrives inside JAX's callback error (JAX's formatting).
+    with pytest.raises(Exception, match=text):
+        jax.jit(lambda x: eph.state("moon", x, "earth"))(t).block_until_ready()
+
+
+# -- `range_2way` just after the arc start: "epoch outside the propagated arc" ----------------
+@pytest.fixture(scope="module")
+def short_arc(eph):
+    from lumiojax.dynamics import Dynamics
+    from lumiojax.propagation import propagate
+    from lumiojax.time import tdb
+
+    t0 = tdb("2028-01-01T00:00:00")
+    m = np.asarray(eph.state("moon", t0, "earth"))
+    dyn = Dynamics(eph, third_bodies=("moon",), relativity=False)
+    return propagate(dyn, jnp.asarray((1.0 + 61_350.0 / np.linalg.norm(m[:3])) * m), t0,
+                     t0 + 3600.0)
+
+
+def test_range_2way_names_the_light_time_epoch(eph, earth_orientation, short_arc):
+    from lumiojax.measurements import default_params, range_2way
+
+    traj = short_arc
+    # The downlink light time from EML2 is |r|/c (~1.5 s): a reception 0.5 s after the arc's
+    # start asks for the spacecraft 1 s before it.
+    tau = float(np.linalg.norm(np.asarray(traj.state(traj.t0))[:3])) / 299_792.458
+    assert 1.3 < tau < 1.7
+    kw = dict(spacecraft_state=traj, eph=eph, eo=earth_orientation, media=False)
+    with pytest.raises(Exception, match="spacecraft epoch of a two-way observation"):
+        jnp.asarray(range_2way(default_params(), traj.t0 + 0.5, "cebreros", **kw))
+    ok = range_2way(default_params(), traj.t0 + 60.0, "cebreros", **kw)
+    assert np.isfinite(float(ok))
+    # And the trajectory itself, asked eagerly for an epoch before its start, says which epoch
+    # and which arc.
+    with pytest.raises(ValueError, match=r"epoch outside the propagated arc: \d+\.\d{3} s TDB is "
+                                         r"not in \[\d+\.\d{3}, \d+\.\d{3}\]"):
+        traj.state(traj.t0 - 1.0)
+
+
+# -- `Ephemeris.from_kernel` on a text file or a truncated kernel -------------------------------
+def test_from_kernel_on_a_file_that_is_not_a_kernel(tmp_path):
+    from lumiojax.ephemeris import Ephemeris, default_kernel_path
+
+    window = ("2028-01-01", "2028-02-01")
+    with pytest.raises(FileNotFoundError, match=r"no SPK kernel at .*missing\.bsp"):
+        Ephemeris.from_kernel(tmp_path / "missing.bsp", *window)
+    text = tmp_path / "notes.bsp"
+    text.write_text("not a kernel\n" * 20)
+    with pytest.raises(ValueError, match=r"notes\.bsp \(260 bytes\) is not a readable SPK kernel"):
+        Ephemeris.from_kernel(text, *window)
+    data = open(default_kernel_path(), "rb").read()
+    for n in (4096, len(data) // 2):  # cut inside the file record area / inside the data
+        cut = tmp_path / f"cut{n}.bsp"
+        cut.write_bytes(data[:n])
+        with pytest.raises(ValueError, match=rf"cut{n}\.bsp \({n} bytes\) is not a readable SPK "
+                                             r"kernel: jplephem says .*fetched again"):
+            Ephemeris.from_kernel(cut, *window)
+
+
+# -- `EOPExtrapolationWarning` printed three times where the README says once -------------------
+def test_study_setup_warns_once_about_eop_extrapolation():
+    import warnings
+
+    from lumiojax.frames import EOPExtrapolationWarning
+    from lumiojax.lumio import reference_trajectory
+    from lumiojax.study import StudyConfig, prepare_study
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reference = reference_trajectory()  # loaded (cached) first: only the set-up is counted
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        setup = prepare_study(StudyConfig(degree_earth=2, degree_moon=2), reference=reference)
+    eop = [w for w in seen if issubclass(w.category, EOPExtrapolationWarning)]
+    assert len(eop) == 1, [str(w.message)[:80] for w in eop]
+    assert setup.dynamics.earth_orientation is setup.eo
+
+
+# -- the figures: axes for any set of cycles, legends off the data, plain ticks -----------------
+def test_figure_labels_legend_and_ticks():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.ticker import ScalarFormatter
+
+    from lumiojax.study.figures import all_cycles_figure, sigma_rtn_figure
+
+    d = np.linspace(0.0, 5.0, 40)
+    rad, occ = np.full((40, 3), 60.0) * (1 + d[:, None]), np.full((40, 3), 20.0) * (1 + d[:, None])
+    for segs, title in (([(d + 0.0, rad, occ)], "1σ position uncertainty, 1 science cycle"),
+                        ([(d, rad, occ), (d + 20.0, rad, occ)],
+                         "1σ position uncertainty, 2 science cycles")):
+        fig = all_cycles_figure(segs, "2028-08-23T05:40")
+        FigureCanvasAgg(fig).draw()
+        axes = fig.axes
+        assert axes[0].get_title() == title
+        assert axes[-1].get_xlabel() == "days from 2028-08-23T05:40 UTC"
+        # The curves start at the first segment's own day 0 (the stated epoch), not elsewhere.
+        assert axes[0].dataLim.x0 == pytest.approx(0.0)
+        assert axes[0].dataLim.x1 == pytest.approx(segs[-1][0][-1])
+        (legend,) = fig.legends
+        assert [t.get_text() for t in legend.get_texts()] == ["radiometric",
+                                                             "radiometric + occultations"]
+        box = legend.get_window_extent()
+        assert all(box.y1 <= ax.get_window_extent().y0 for ax in axes)  # below every panel
+        for ax in axes:
+            assert type(ax.yaxis.get_major_formatter()) is ScalarFormatter
+            assert not any("^" in t.get_text() for t in ax.get_yticklabels())  # no 10^k
+    fig = sigma_rtn_figure(d, {"radiometric": rad, "radiometric + occultations": occ}, "cycle 3")
+    FigureCanvasAgg(fig).draw()
+    assert fig.axes[-1].get_xlabel() == "days from cycle start"
+    assert [ax.get_ylabel() for ax in fig.axes] == ["σ_R [m]", "σ_T [m]", "σ_N [m]"]

@@ -78,31 +78,31 @@ def test_arc_structure_and_scenarios(arc):
 
 @pytest.mark.slow
 def test_padding_changes_nothing_and_arcs_share_one_compilation(study_arc_unpadded, padded_arc,
-                                                                arc, arc_tools, wide_padding):
+                                                                arc_tools, wide_padding):
     # Padding (more stochastic batches than the arc needs, more tracking rows, event slots and
     # grid epochs: what lets every arc of a study share one compilation) leaves the real rows of
     # H and the covariance as an unpadded computation gives them. The padded batches carry no
     # column (a mask over the parameter pytree, not their names). `padded_arc` (conftest) is the
     # same plan with 4 more batches and `wide_padding` (>= 64 more tracking rows, >= 32 more
-    # event slots, >= 7 more grid epochs); `arc` is padded as the command line pads its cycles.
+    # event slots, >= 7 more grid epochs); the unpadded arc has its own batch count and padding
+    # (the command line's shapes for its cycle, conftest.study_arc).
     plan, J = study_arc_unpadded
     plan_p, Jp = padded_arc
     cfg, pad = _CFG, wide_padding
     need = plan.dynamics.stochastic_edges.size - 1
+    assert need == np.ceil((plan.t1 - plan.t0) / 28800.0)  # the arc's own 8-h batches, no more
     assert plan_p.dynamics.stochastic_edges.size - 1 == need + WIDE_EXTRA_BATCHES
     n_tr, n_ev = int(np.sum(J.kind == 0)), int(np.sum(J.kind == OCCULTATION))
     assert pad.n_tracking - n_tr >= 64 and pad.n_events - n_ev >= 32
     assert pad.n_grid >= J.grid_ts.size + 7
     assert Jp.names == J.names
     assert Jp.H.shape[0] == J.H.shape[0] + 2 * (pad.n_tracking - n_tr) + (pad.n_events - n_ev)
-    for Jq in (Jp, arc[1]):
-        assert Jq.names == J.names
-        for kind in (0, 1, OCCULTATION):
-            a = J.H[(J.kind == kind) & J.mask]
-            b = Jq.H[(Jq.kind == kind) & Jq.mask]
-            np.testing.assert_allclose(b, a, rtol=1e-7, atol=1e-9 * np.abs(a).max())
-        np.testing.assert_allclose(np.asarray(analyse_arc(Jq, cfg).average),
-                                   np.asarray(analyse_arc(J, cfg).average), rtol=1e-7)
+    for kind in (0, 1, OCCULTATION):
+        a = J.H[(J.kind == kind) & J.mask]
+        b = Jp.H[(Jp.kind == kind) & Jp.mask]
+        np.testing.assert_allclose(b, a, rtol=1e-7, atol=1e-9 * np.abs(a).max())
+    np.testing.assert_allclose(np.asarray(analyse_arc(Jp, cfg).average),
+                               np.asarray(analyse_arc(J, cfg).average), rtol=1e-7)
     # A second arc (a day later, as long) with the same batch count and padding: every compiled
     # stage of plan_arc and arc_jacobians is reused (eqx.debug.assert_max_traces counts).
     plan_fn, jacobians_fn = arc_tools

@@ -45,6 +45,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from .. import checks
 from .._types import Array, ArrayLike, Float
 from .linalg import assemble_covariance, chol_inv, inv_spd_cholesky, scaled_covariance
 
@@ -165,13 +166,13 @@ def whiten(
     """
     on = jnp.asarray(mask) > 0
     bad = on & ~(jnp.isfinite(sigma_obs) & (sigma_obs > 0))
-    sigma_obs = eqx.error_if(
+    sigma_obs = checks.check(
         sigma_obs,
         jnp.any(bad),
         "noise sigma must be positive and finite for every unmasked measurement row; give the "
         "standard deviation in the observable's units, or mask the row out",
     )
-    H = eqx.error_if(
+    H = checks.check(
         H,
         jnp.any(on[:, None] & ~jnp.isfinite(H)),
         "H has a NaN or infinite entry in an unmasked row (a partial that failed: check the "
@@ -184,7 +185,7 @@ def whiten(
 
 def _check_apriori(apriori_sigma, idx):
     s = apriori_sigma[idx]
-    return eqx.error_if(
+    return checks.check(
         apriori_sigma,
         jnp.any(~(jnp.isfinite(s) & (s > 0))),
         "a priori sigma must be positive and finite for every solve-for and consider column; "
@@ -374,7 +375,7 @@ def covariance_from_gram(
         raise ValueError(f"apriori_sigma has shape {apriori_sigma.shape}; expected ({n},)")
     si = _static_idx(solve_idx, n, "solve_idx")
     ci = _static_idx(consider_idx, n, "consider_idx")
-    group_sigma = eqx.error_if(
+    group_sigma = checks.check(
         group_sigma,
         jnp.any(~(jnp.isfinite(group_sigma) & (group_sigma > 0))),
         "noise sigma of every row group must be positive and finite",
@@ -431,7 +432,7 @@ def limb_timing_sigma(
     sigma_time = jnp.asarray(sigma_time, dtype=float)
     occ = jnp.asarray(occultation, dtype=bool)
     rate = jnp.abs(jnp.where(occ, jnp.asarray(dEdt, dtype=float), 1.0))
-    rate = eqx.error_if(
+    rate = checks.check(
         rate,
         jnp.any(occ & ~(rate > 0)),
         "dE/dt is zero or not finite at an occultation row (a grazing event); mask it out",

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import checks
 from .._types import Array, ArrayLike, Float
 from ..compiled import stage
 from ..frames import rtn_matrix
@@ -154,7 +155,7 @@ def arc_average(
     ts = jnp.asarray(ts, dtype=float)
     if ts.shape != sigma.shape[-2:-1]:
         raise ValueError(f"ts has shape {ts.shape}; expected ({sigma.shape[-2]},)")
-    ts = eqx.error_if(ts, jnp.any(jnp.diff(ts) <= 0) | (ts.size < 2),
+    ts = checks.check(ts, jnp.any(jnp.diff(ts) <= 0) | (ts.size < 2),
                       "arc_average needs at least two strictly increasing epochs")
     w = jnp.zeros_like(ts)
     dt = jnp.diff(ts)

@@ -32,6 +32,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from .. import checks
 from .._types import Array, ArrayLike, Float
 from ..parallel import sharded_map
 from .batch import whiten
@@ -126,9 +127,9 @@ def estimate(
         raise ValueError(f"p_apriori {pbar.shape} and apriori_sigma {d.shape} must be (n,)")
     if z.ndim != 1 or sigma_obs.shape != z.shape:
         raise ValueError(f"z {z.shape} and sigma_obs {sigma_obs.shape} must be (m,)")
-    d = eqx.error_if(d, jnp.any(~(d > 0) | ~jnp.isfinite(d)),
+    d = checks.check(d, jnp.any(~(d > 0) | ~jnp.isfinite(d)),
                      "a priori sigmas must be positive and finite")
-    sigma_obs = eqx.error_if(sigma_obs, jnp.any(~(sigma_obs > 0) | ~jnp.isfinite(sigma_obs)),
+    sigma_obs = checks.check(sigma_obs, jnp.any(~(sigma_obs > 0) | ~jnp.isfinite(sigma_obs)),
                              "noise sigmas must be positive and finite")
 
     def residual(y, _):

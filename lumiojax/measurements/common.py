@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from .. import checks
 from ..protocols import TrajectoryLike
 from ..stations import Station, as_station_tuple, station_index
 from . import media as md
@@ -64,10 +65,28 @@ def as_state_fn(spacecraft_state):
     it is; a `lumiojax.protocols.TrajectoryLike` (a `Trajectory`, a reference or file
     trajectory) becomes ``lambda t, p: traj.state(t)``; anything else raises `ValueError`."""
     if isinstance(spacecraft_state, TrajectoryLike) and not callable(spacecraft_state):
-        return lambda t, p: spacecraft_state.state(t)  # a Trajectory: fixed, not from params
+        traj = spacecraft_state  # a Trajectory: fixed, not from params
+
+        def state(t, p):
+            # The spacecraft epoch of a two-way observation is the reception minus the downlink
+            # light time: said so before the trajectory's own "outside the arc" check fires.
+            t = checks.check(t, (t < traj.t0 - 1e-6) | (t > traj.t1 + 1e-6), LIGHT_TIME_SPAN)
+            return traj.state(t)
+
+        return state
     if not callable(spacecraft_state):
         raise ValueError("spacecraft_state must be a callable (t, params) -> (6,) or a Trajectory")
     return spacecraft_state
+
+
+#: The error of `as_state_fn`'s trajectory when a light-time epoch falls outside its span.
+LIGHT_TIME_SPAN = (
+    "the spacecraft epoch of a two-way observation (the reception epoch minus the downlink light "
+    "time, ~1.5 s for LUMIO at Earth-Moon L2) is outside the trajectory's span: a reception "
+    "(or a Doppler count's start) within one light time of the arc's start cannot be modelled; "
+    "take receptions at least 2 s after the trajectory's t0 (Doppler: 2 s plus half the count), "
+    "and none after its t1, or propagate over a span that starts earlier"
+)
 
 
 def station_daytime(t_r, idx, stations):

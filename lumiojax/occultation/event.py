@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from .. import checks
 from .._types import TDB
 from ..stars import Star
 from .geometry import packed_event_function
@@ -142,7 +143,7 @@ def event_time(
     converged = jnp.abs(e_star) <= jnp.abs(dEdt) * 10 * _ROOT_ATOL + 1e-9
     valid = ((e_lo > 0) != (e_hi > 0)) & converged & (jnp.abs(dEdt) >= graze_threshold)
     if throw:
-        t = eqx.error_if(
+        t = checks.check(
             t,
             ~valid,
             "no valid event in the bracket: no sign change of E, no convergence, or a grazing "

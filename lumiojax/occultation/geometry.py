@@ -43,11 +43,11 @@ at 2028 (8.8e8 s past J2000), the floor of every event time here.
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from .. import checks
 from .._types import TDB, Vec3
 from ..constants import C_LIGHT, R_MOON
 from ..stars import Star, star_direction
@@ -123,7 +123,7 @@ def _ray_distance(d: Vec3, u: Vec3) -> Array:
 
 def _check_radius(moon_radius):
     ξ = jnp.asarray(moon_radius, dtype=float)
-    return eqx.error_if(
+    return checks.check(
         ξ,
         ~(ξ > 0.0) | ~jnp.isfinite(ξ),
         "moon_radius must be a positive, finite length in km (R_MOON = 1737.4 km)",

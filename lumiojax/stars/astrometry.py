@@ -17,12 +17,12 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from astropy.time import Time
 from jaxtyping import Array, ArrayLike, Float
 
+from .. import checks
 from .._types import TDB, Vec3
 from ..constants import AU, C_LIGHT, DAY
 from ..time import tdb
@@ -207,7 +207,7 @@ def aberration(u: Vec3, v_obs: Vec3) -> Vec3:
     # behind it alike, so occultation geometry needs none; camera FoV checks need apparent ones.
     beta = jnp.asarray(v_obs) / C_LIGHT
     b2 = jnp.dot(beta, beta)
-    beta = eqx.error_if(
+    beta = checks.check(
         beta, b2 >= 1.0, "observer speed >= c: v_obs must be in km/s (|v_obs| < 299792.458)"
     )
     inv_gamma = jnp.sqrt(1.0 - b2)

@@ -15,14 +15,14 @@ from matplotlib.ticker import LogFormatter, ScalarFormatter
 
 from .report import atomic_path
 
-__all__ = ["plot_sigma_rtn", "plot_all_cycles"]
+__all__ = ["plot_sigma_rtn", "plot_all_cycles", "sigma_rtn_figure", "all_cycles_figure"]
 
 _COMPONENTS = ("R", "T", "N")
 
 
-def _finish(fig, axes, title: str, xlabel: str, path) -> Path:
-    # Legend above the panels (never over the curves), plain tick labels on the log axes
-    # (metres as numbers, not powers of ten), labels, save: the same for every σ_RTN figure.
+def _dress(fig, axes, title: str, xlabel: str) -> Figure:
+    # Legend below the panels, outside them (never over the curves), plain tick labels on the
+    # log axes (metres as numbers, not powers of ten), labels: the same for every σ_RTN figure.
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize=9)
     axes[0].set_title(title)
@@ -30,13 +30,17 @@ def _finish(fig, axes, title: str, xlabel: str, path) -> Path:
         ax.yaxis.set_major_formatter(ScalarFormatter())
         ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
     axes[-1].set_xlabel(xlabel)
+    return fig
+
+
+def _save(fig: Figure, path) -> Path:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     return Path(path)
 
 
-def plot_sigma_rtn(path: Path, days, curves: dict, title: str) -> Path:
-    """σ_R/T/N(t) [m] of several scenarios (like the paper's Figures 4 and 5).
+def sigma_rtn_figure(days, curves: dict, title: str) -> Figure:
+    """σ_R/T/N(t) [m] of several scenarios (like the paper's Figures 4 and 5), as a `Figure`.
 
     **Arguments:** `days` (grid,) days from the cycle start; `curves` scenario → (grid, 3) [m].
     """
@@ -48,16 +52,24 @@ def plot_sigma_rtn(path: Path, days, curves: dict, title: str) -> Path:
             ax.semilogy(days, np.asarray(s)[:, j], styles[k % 4], label=name)
         ax.set_ylabel(f"σ_{c} [m]")
         ax.grid(True, which="both", alpha=0.3)
-    return _finish(fig, axes, title, "days from cycle start", path)
+    return _dress(fig, axes, title, "days from cycle start")
 
 
-def plot_all_cycles(path: Path, segments: list[tuple], title: str, epoch_utc: str) -> Path:
-    """σ_R/T/N(t) over all analysed cycles on one time axis (like the paper's Figure 6).
+def plot_sigma_rtn(path: Path, days, curves: dict, title: str) -> Path:
+    """`sigma_rtn_figure` written to `path` (PNG, atomically)."""
+    return _save(sigma_rtn_figure(days, curves, title), path)
+
+
+def all_cycles_figure(segments: list[tuple], epoch_utc: str) -> Figure:
+    """σ_R/T/N(t) over all analysed cycles on one time axis (like the paper's Figure 6), as a
+    `Figure` titled with the number of cycles.
 
     **Arguments:** `segments`: list of ``(days since epoch_utc (grid,), rad (grid, 3) [m],
     occ (grid, 3) [m])`` per cycle; `epoch_utc`: the epoch the days count from (the first
     analysed cycle's start, as the axis label states).
     """
+    n = len(segments)
+    title = f"1σ position uncertainty, {n} science cycle{'s' if n != 1 else ''}"
     fig = Figure(figsize=(10, 8), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     for j, (ax, c) in enumerate(zip(axes, _COMPONENTS)):
@@ -68,4 +80,9 @@ def plot_all_cycles(path: Path, segments: list[tuple], title: str, epoch_utc: st
                         label="radiometric + occultations" if i == 0 else None)
         ax.set_ylabel(f"σ_{c} [m]")
         ax.grid(True, which="both", alpha=0.3)
-    return _finish(fig, axes, title, f"days from {epoch_utc} UTC", path)
+    return _dress(fig, axes, title, f"days from {epoch_utc} UTC")
+
+
+def plot_all_cycles(path: Path, segments: list[tuple], epoch_utc: str) -> Path:
+    """`all_cycles_figure` written to `path` (PNG, atomically)."""
+    return _save(all_cycles_figure(segments, epoch_utc), path)

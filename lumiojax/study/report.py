@@ -267,9 +267,12 @@ def _budget_section(summary: dict, comp: dict, richest: dict, poorest: dict) -> 
              "timing noise (in the formal part), not a consider group.", ""]
     groups = list(dict.fromkeys(r["group"] for r in rows))
     comp["consider_budget"] = {}
+    one = richest["cycle"] == poorest["cycle"]
     for cyc, label in (("all", "mean over the cycles analysed"),
-                       (richest["cycle"], f"cycle {richest['cycle']} (richest)"),
-                       (poorest["cycle"], f"cycle {poorest['cycle']} (poorest)")):
+                       (richest["cycle"], f"cycle {richest['cycle']} "
+                                          f"({'richest and poorest' if one else 'richest'})"),
+                       (None if one else poorest["cycle"],
+                        f"cycle {poorest['cycle']} (poorest)")):
         sel = [r for r in rows if r["cycle"] == cyc]
         if not sel:
             continue

@@ -43,8 +43,8 @@ class StudySetup:
     **Fields:** `reference` (the `ReferenceTrajectory` or `ExternalReference`), `eph`
     (`Ephemeris` over its span ± 30 days), `eo` (`EarthOrientation` over the same window),
     `catalog` (V < `config.vmax`), `dynamics` (the reference's force model, for its exact
-    cycle states), `n_batches` (the stochastic batch count of the longest cycle: every cycle is
-    padded to it, so one compilation serves all), `config`.
+    cycle states), `n_batches` (the stochastic batch count of the reference's longest cycle:
+    `plan_cycles` of every cycle pads each to it, so one compilation serves all), `config`.
     """
 
     reference: object
@@ -84,23 +84,27 @@ def prepare_study(config: StudyConfig = StudyConfig(), *, reference=None,
     eo = EarthOrientation.build(eph.t_start, eph.t_stop)
     catalog = load_catalog(config.vmax)
     n_batches = max(batch_edges(c.start, c.end).size - 1 for c in reference.cycles)
-    return StudySetup(reference, eph, eo, catalog, reference.dynamics(eph), n_batches, config)
+    dynamics = reference.dynamics(eph, earth_orientation=eo)  # the tables (and warning) once
+    return StudySetup(reference, eph, eo, catalog, dynamics, n_batches, config)
 
 
 def plan_cycles(setup: StudySetup, numbers: Sequence[int] | None = None, *,
                 progress: bool = False, **plan_kwargs) -> dict[int, ArcPlan]:
     """`plan_arc` of the reference's cycles `numbers` (default: all), from each cycle's exact
-    reference state, padded to the setup's stochastic batch count. `plan_kwargs` go to
-    `plan_arc` (e.g. ``rules=``, ``passes=``)."""
+    reference state, each padded to the stochastic batch count of the longest of them (for
+    every cycle, the setup's `n_batches`): one compilation serves the cycles planned together,
+    and a few chosen short cycles do not pay for the longest of the reference. `plan_kwargs` go
+    to `plan_arc` (e.g. ``rules=``, ``passes=``)."""
     from tqdm import tqdm
 
     chosen = [setup.cycle(n) for n in numbers] if numbers is not None else setup.reference.cycles
+    n_batches = max((batch_edges(c.start, c.end).size - 1 for c in chosen), default=0)
     plans = {}
     for c in tqdm(chosen, desc="observation plans (events, passes)", disable=not progress):
         y0 = setup.reference.exact_state(c.start, setup.dynamics)
         plans[c.number] = plan_arc(c.number, c.start, c.end, y0, eph=setup.eph, eo=setup.eo,
                                    catalog=setup.catalog, config=setup.config,
-                                   n_batches=setup.n_batches,
+                                   n_batches=n_batches,
                                    srp_scale=setup.reference.srp_scale(c.number), **plan_kwargs)
     return plans
 
@@ -364,8 +368,12 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
     poorest = min(rows, key=lambda r: r["n_occultations"])
     figs = {}
     for label, r in (("richest", richest), ("poorest", poorest)):
+        if label == "poorest" and r["cycle"] == richest["cycle"]:
+            figs[label] = figs["richest"]  # one cycle is both: one figure
+            continue
         d, s = curves[r["cycle"]]
-        name = f"sigma_rtn_cycle{r['cycle']:02d}_{label}.png"
+        name = (f"sigma_rtn_cycle{r['cycle']:02d}.png" if poorest["cycle"] == richest["cycle"]
+                else f"sigma_rtn_cycle{r['cycle']:02d}_{label}.png")
         figures.plot_sigma_rtn(out / name, d, {"radiometric": s[0],
                                                "radiometric + occultations": s[1]},
                                f"Science cycle {r['cycle']} ({r['n_occultations']} occultations)")
@@ -374,10 +382,7 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
     start = plans[chosen[0]].t0
     segs = [((np.asarray(curves[k][0]) * 86400.0 + plans[k].t0 - start) / 86400.0,
              curves[k][1][0], curves[k][1][1]) for k in chosen]
-    n = len(chosen)
-    figures.plot_all_cycles(out / "sigma_rtn_all_cycles.png", segs,
-                            f"1σ position uncertainty, {n} science cycle{'s' if n != 1 else ''}",
-                            utc_iso(start, 0)[:16])
+    figures.plot_all_cycles(out / "sigma_rtn_all_cycles.png", segs, utc_iso(start, 0)[:16])
     figs["all"] = "sigma_rtn_all_cycles.png"
 
     timings["total_s"] = time.perf_counter() - T_all

@@ -46,10 +46,12 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
+from .. import checks
 from ..constants import DAY, JD_J2000
 from ..dynamics import Dynamics
 from ..ephemeris import Ephemeris
 from ..propagation import SolverOptions, propagate_states, state_jacobian
+from ..protocols import identity_hash
 from ..time import tdb, utc_iso
 from .arcs import SHORT_CYCLE_DAYS, ScienceCycle, find_science_cycles, sun_phase_angle
 
@@ -708,6 +710,8 @@ class FileTrajectory(eqx.Module):
     epochs, Python floats) and `state(t)`.
     """
 
+    __hash__ = identity_hash  # jax.jit(traj.state) works (lumiojax.protocols)
+
     epochs: Float[Array, " n"]
     node_states: Float[Array, "n 6"]
     source: str = eqx.field(static=True)
@@ -753,7 +757,7 @@ class FileTrajectory(eqx.Module):
         if t.ndim != 0:
             raise ValueError(f"state takes one epoch, got shape {t.shape}; use states() or vmap")
         lo, hi = self.span
-        t = eqx.error_if(t, (t < lo - 1e-6) | (t > hi + 1e-6) | ~jnp.isfinite(t),
+        t = checks.check(t, (t < lo - 1e-6) | (t > hi + 1e-6) | ~jnp.isfinite(t),
                          self._span_message)
         n = self.epochs.shape[0]
         i = jnp.clip(jnp.searchsorted(self.epochs, t, side="right") - 1, 0, n - 2)
@@ -1295,16 +1299,18 @@ class ExternalReference:
         """The file's interpolated state [km, km/s] at `t` [TDB s] (`FileTrajectory.state`)."""
         return self.trajectory.state(t)
 
-    def dynamics(self, ephemeris: Ephemeris | None = None) -> Dynamics:
+    def dynamics(self, ephemeris: Ephemeris | None = None, *,
+                 earth_orientation=None) -> Dynamics:
         """The force model fitted to the file (``Dynamics.lumio`` with this reference's fields).
 
         **Arguments:**
 
         - `ephemeris`: default this reference's own; another one gets Earth orientation tables
           over its own window (unless this reference's cover it).
+        - `earth_orientation`: tables to use (default: this reference's own, as above).
         """
         eph = self.ephemeris if ephemeris is None else ephemeris
-        eo = self.earth_orientation
+        eo = self.earth_orientation if earth_orientation is None else earth_orientation
         if eo is not None and (eph.t_start < eo.t_start or eph.t_stop > eo.t_stop):
             eo = None  # Dynamics.lumio builds tables over the ephemeris window
         return Dynamics.lumio(eph, degree_earth=self.settings["degree_earth"],

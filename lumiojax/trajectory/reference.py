@@ -51,10 +51,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .. import checks
 from ..constants import DAY
 from ..dynamics import Dynamics
 from ..ephemeris import Ephemeris
 from ..propagation import SolverOptions, propagate
+from ..protocols import identity_hash
 from ..time import tdb, utc_iso
 from .arcs import SHORT_CYCLE_DAYS, ScienceCycle, find_science_cycles, sun_phase_angle
 from .halo import lumio_halo
@@ -177,6 +179,8 @@ class ReferenceTrajectory(eqx.Module):
       defects, timings) as JSON text (`config`, `metadata` give dicts).
     """
 
+    __hash__ = identity_hash  # jax.jit(traj.state) works (lumiojax.protocols)
+
     epochs: Float[Array, " m"]
     states: Float[Array, "m 6"]
     phase_angle: Float[Array, " m"]
@@ -222,7 +226,7 @@ class ReferenceTrajectory(eqx.Module):
         if t.ndim != 0:
             raise ValueError(f"state takes one epoch, got shape {t.shape}; use states() or vmap")
         lo, hi = self.epochs[0], self.epochs[-1]
-        t = eqx.error_if(
+        t = checks.check(
             t,
             (t < lo - 1e-6) | (t > hi + 1e-6) | ~jnp.isfinite(t),
             "epoch outside the reference trajectory's span; generate one over a longer period",
@@ -244,9 +248,13 @@ class ReferenceTrajectory(eqx.Module):
         """`state` at many epochs (vmapped)."""
         return jax.vmap(self.state)(jnp.asarray(ts, dtype=float))
 
-    def dynamics(self, ephemeris: Ephemeris | None = None) -> Dynamics:
-        """The force model this trajectory is continuous in (rebuilt from `config`)."""
-        return _dynamics(self.config, ephemeris or Ephemeris.default())
+    def dynamics(self, ephemeris: Ephemeris | None = None, *,
+                 earth_orientation=None) -> Dynamics:
+        """The force model this trajectory is continuous in (rebuilt from `config`), on
+        `ephemeris` (default `Ephemeris.default()`) and `earth_orientation` (default: tables
+        built over the ephemeris window)."""
+        return _dynamics(self.config, ephemeris or Ephemeris.default(),
+                         earth_orientation=earth_orientation)
 
     def exact_state(self, t: float, dynamics: Dynamics | None = None) -> np.ndarray:
         """State at `t` [TDB s] by re-propagating its segment from the patch state (host-side).
@@ -344,11 +352,13 @@ def _segment_state(dyn, y0, t0, t1, t, options):
     return propagate(dyn, y0, t0, t1, options=options).state(t)
 
 
-def _dynamics(cfg: dict, eph: Ephemeris, *, degree: int | None = None) -> Dynamics:
+def _dynamics(cfg: dict, eph: Ephemeris, *, degree: int | None = None,
+              earth_orientation=None) -> Dynamics:
     de = cfg["degree_earth"] if degree is None else degree
     dm = cfg["degree_moon"] if degree is None else degree
     return Dynamics.lumio(
-        eph, degree_earth=de, degree_moon=dm, srp=cfg["srp"], relativity=cfg["relativity"]
+        eph, degree_earth=de, degree_moon=dm, srp=cfg["srp"], relativity=cfg["relativity"],
+        earth_orientation=earth_orientation,
     )
 
 
