@@ -27,7 +27,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-__all__ = ["InputError", "check", "error_if", "unchecked"]
+__all__ = ["InputError", "check", "error_if", "traced", "unchecked"]
 
 _ENABLED = contextvars.ContextVar("lumiojax_runtime_checks", default=True)
 
@@ -38,14 +38,15 @@ class InputError(eqx.EquinoxRuntimeError, ValueError):
     same check raises from inside a compiled program)."""
 
 
-def _traced(tree) -> bool:
+def traced(tree) -> bool:
+    """Whether any leaf of `tree` is being traced (a JAX transformation is running on it)."""
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
 
 
 def check(x, pred, msg: str):
     """`x`, after checking that `pred` holds nowhere: `InputError(msg)` at once when `pred` is
     concrete (no transformation is tracing it), else `eqx.error_if(x, pred, msg)`."""
-    if _traced(pred) or _traced(x):
+    if traced(pred) or traced(x):
         return eqx.error_if(x, pred, msg)
     if np.any(np.asarray(pred)):
         raise InputError(msg)

@@ -225,7 +225,7 @@ def _arc_epoch(t, t0, t1, what: str):
         raise ValueError(f"{what}.state takes one epoch, got shape {t.shape}; use jax.vmap")
     # Tolerance of 1 µs at the ends keeps float rounding of arc bounds from tripping the check.
     msg = "epoch outside the propagated arc; propagate over an interval that covers it"
-    if not any(isinstance(x, jax.core.Tracer) for x in (t, t0, t1)):
+    if not checks.traced((t, t0, t1)):
         msg = (f"epoch outside the propagated arc: {float(t):.3f} s TDB is not in "
                f"[{float(t0):.3f}, {float(t1):.3f}] (or not finite); propagate over an interval "
                "that covers it")
