@@ -7,7 +7,7 @@ Base run (what one science cycle costs before any sweep), exactly as `study.run_
 for that cycle on the study's set-up (`prepare_study`: the packaged reference, ephemeris, Earth
 orientation, catalogue; timed apart, not in the base run): the cycle's exact start state,
 `plan_arc` (propagation, tracking schedule, occultation search, camera rules; stochastic batches
-padded to the longest cycle's count) and `arc_jacobians` (two `jax.jacfwd` passes; rows padded
+padded to the longest cycle's count) and `arc_jacobians` (one `jax.jacfwd` program; rows padded
 with `ArcPadding.for_plans`). Timed (a) as the first call in the process, compilation included,
 and (b) warm: the best of `--repeats` further calls with the same shapes.
 

@@ -302,7 +302,7 @@ def main(argv=None) -> int:
         description="Runs the covariance analysis of AAS 25-744 on lumiojax's LUMIO reference "
         "orbit (shipped with the package: 22 science cycles, 2027-09 .. 2029-03). Every cycle "
         "is planned (tracking passes, occultations of V < 6 stars); the quick default then "
-        "analyses three (richest, poorest and median in occultations, ~5 min on 2 cores), "
+        "analyses three (richest, poorest and median in occultations, ~4 min on 2 cores), "
         "--full all 22 (~9 min). Results go to --out: cycles.csv/.md (the paper's per-cycle "
         "table), sensitivity_noise/shape.csv (Tables 4 and 5), sensitivity_variants.csv (both "
         "Moon-shape models x both star sigmas), comparison.md (side by side with the paper), "

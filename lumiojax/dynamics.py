@@ -263,7 +263,15 @@ class Dynamics(eqx.Module):
         r, v = y[:3], y[3:]
         gm = params["gm"]
         out = {"earth": pm.central_acceleration(r, gm["earth"])}
-        pos = {b: eph.position(b, t, "earth") for b in self.third_bodies}
+        need_moon = self.moon_field is not None or self.spacecraft is not None
+        need_sun = self.spacecraft is not None or self.stochastic_edges is not None
+        # Every body this model reads, in one ephemeris evaluation (each segment once: the
+        # Earth's chain is shared by all of them).
+        bodies = list(self.third_bodies) + [b for b, need in (("moon", need_moon),
+                                                              ("sun", need_sun))
+                                            if need and b not in self.third_bodies]
+        rows = eph.positions(bodies, t, "earth") if bodies else jnp.zeros((0, 3))
+        pos = {b: rows[i] for i, b in enumerate(bodies)}
         for b in self.third_bodies:
             out[b] = pm.third_body_acceleration(r, pos[b], gm[b])
         if self.relativity:
@@ -281,10 +289,7 @@ class Dynamics(eqx.Module):
                 include_central=False,
             )
             out["earth_sh"] = R.T @ a_bf
-        need_moon = self.moon_field is not None or self.spacecraft is not None
-        r_moon = pos["moon"] if "moon" in pos else (
-            eph.position("moon", t, "earth") if need_moon else None
-        )
+        r_moon = pos.get("moon")
         if self.moon_field is not None:
             f = self.moon_field
             R = moon_pa_rotation(eph, t)
@@ -295,7 +300,7 @@ class Dynamics(eqx.Module):
             )
             out["moon_sh"] = R.T @ a_bf
         if self.spacecraft is not None or self.stochastic_edges is not None:
-            r_sun = pos["sun"] if "sun" in pos else eph.position("sun", t, "earth")
+            r_sun = pos["sun"]
             att = body_to_icrf(r, r_moon, r_sun)
             if self.spacecraft is not None:
                 out["srp"] = srp_acceleration(

@@ -122,7 +122,13 @@ def test_metadata(eph):
     assert abs(eph.t_stop - tdb("2029-03-31T00:00:00")) < 1e-2
     # Only the window's records are held: the Moon's 4-day records over 606 days.
     moon = next(s for s in eph.segments if (s.center, s.target) == (3, 301))
-    assert moon.coef.shape == (153, 13, 6) and moon.coef.dtype == jnp.float64
+    assert (moon.n_records, moon.n_coef) == (153, 13)
+    # All segments' records in one zero-padded array.
+    assert eph.coef.dtype == jnp.float64 and eph.coef.shape[0] == len(eph.segments)
+    assert eph.coef.shape[1:] == (max(s.n_records for s in eph.segments),
+                                  max(s.n_coef for s in eph.segments), 6)
+    k = eph.segments.index(moon)
+    assert np.all(eph.coef[k, 153:] == 0) and np.all(eph.coef[k, :, 13:] == 0)
     assert eph.librations is not None and eph.librations.coef.shape == (77, 10, 3)
 
 
@@ -193,6 +199,36 @@ def test_vmap_over_a_batch_of_batches(eph, kernel, epochs):
     assert r.shape == (20, 30, 3)
     np.testing.assert_allclose(r.reshape(600, 3), r_ref, rtol=0, atol=POS_TOL)
 
+
+
+#: The bodies a force model about the Earth asks for together (`Dynamics.accelerations`).
+ABOUT_EARTH = ("moon", "sun", "mercury", "venus", "mars", "jupiter", "saturn", "uranus",
+               "neptune", "earth")
+
+
+def test_several_bodies_at_once(eph, kernel, epochs):
+    # `positions` / `states` evaluate each segment of the union of the chains once: against
+    # jplephem, and bit for bit against one `state` call per body.
+    jd, t = epochs
+    ts = jnp.asarray(t[:300])
+    many = eqx.filter_jit(jax.vmap(lambda t: eph.states(ABOUT_EARTH, t, "earth")))(ts)
+    pos = eqx.filter_jit(jax.vmap(lambda t: eph.positions(ABOUT_EARTH, t, "earth")))(ts)
+    one = eqx.filter_jit(jax.vmap(
+        lambda t: jnp.stack([eph.state(b, t, "earth") for b in ABOUT_EARTH])))(ts)
+    assert many.shape == (300, len(ABOUT_EARTH), 6)
+    np.testing.assert_array_equal(many, one)
+    np.testing.assert_array_equal(pos, one[..., :3])
+    earth = [(-1, (0, 3)), (-1, (3, 399))]
+    chains = {"moon": [(1, (0, 3)), (1, (3, 301))], "sun": [(1, (0, 10))],
+              "mercury": [(1, (0, 1))], "neptune": [(1, (0, 8))]}
+    for name, chain in chains.items():
+        r_ref, v_ref = _reference(kernel, chain + earth, jd[:300])
+        i = ABOUT_EARTH.index(name)
+        np.testing.assert_allclose(many[:, i, :3], r_ref, rtol=0, atol=POS_TOL)
+        np.testing.assert_allclose(many[:, i, 3:], v_ref, rtol=0, atol=VEL_TOL)
+    assert np.all(many[:, -1] == 0)  # the centre itself
+    with pytest.raises(ValueError, match="unknown body 'vulcan'"):
+        eph.positions(("moon", "vulcan"), float(t[0]), "earth")
 
 # -- error paths --------------------------------------------------------------------------------
 

@@ -316,6 +316,37 @@ def test_ionosphere_reference_band_and_doppler_media(ctx, p0, samples, full_mode
             M.range_2way(p0, ts[0], ss[0], iono_reference_hz=bad, **ctx)
 
 
+def test_two_way_rows_equal_single_rows(ctx, p0, samples, full_model):
+    """`two_way_rows` (one vmapped light-time solution for range rows and both ends of every
+    Doppler count) against `range_2way` and `doppler_2way` row by row: values and the full
+    Jacobian bit for bit (`full_model`), and without media in the Doppler rows."""
+    ts, ss = samples
+    rows = lambda p, **kw: M.two_way_rows(p, ts, ss, ts[::-1], ss[::-1], **ctx, **kw)  # noqa: E731
+    value, jac = full_model
+    want, got = np.asarray(value(p0)), jax.jit(rows)(p0)
+    np.testing.assert_array_equal(np.asarray(got[0]), want[:, 0])
+    np.testing.assert_array_equal(np.asarray(got[1]), want[::-1, 1])
+    J_rows, J_one = jax.jit(jax.jacfwd(rows))(p0), jac(p0)
+    pairs = [(J_rows[0], jax.tree.map(lambda a: a[:, 0], J_one)),
+             (J_rows[1], jax.tree.map(lambda a: a[::-1, 1], J_one))]
+    for a, b in pairs:
+        assert jax.tree.structure(a) == jax.tree.structure(b)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    no_media = jax.jit(lambda p: rows(p, doppler_media=False))(p0)
+    single = jax.jit(jax.vmap(lambda t, s: M.doppler_2way(p0, t, s, media=False, **ctx)))(ts, ss)
+    np.testing.assert_array_equal(np.asarray(no_media[0]), want[:, 0])
+    # Without Doppler media the rows differ from doppler_2way(media=False) by < 1 ulp of the
+    # 4e5 km range over the 60 s count (5.8e-11 km / 60 s = 1e-12 km/s): the two programs are
+    # compiled differently (not isolated further: the media-off rows take the light time of a
+    # program that also holds the media, a select then drops the delay).
+    np.testing.assert_allclose(np.asarray(no_media[1]), np.asarray(single)[::-1], rtol=0,
+                               atol=1e-12)
+    assert np.all(np.asarray(no_media[1]) != np.asarray(got[1]))  # the media did enter before
+    with pytest.raises(ValueError, match="count_time must be positive"):
+        M.two_way_rows(p0, ts, ss, ts, ss, count_time=0.0, **ctx)
+
+
 def test_doppler_is_the_cycle_count_of_the_two_way_link(ctx, p0, samples):
     """Count cycles through the light-time solution: a carrier sent at f_T = 749/880 · 8.4 GHz,
     returned times M = 880/749, received with phase M f_T t_T(t_R). The mean frequency offset

@@ -15,7 +15,7 @@ from lumiojax.study import (
     choose_quick_cycles,
     sweep_arc,
 )
-from lumiojax.study.jacobians import _measurement_jacobian, _measurement_names
+from lumiojax.study.jacobians import _measurement_names
 
 
 def test_config_errors():
@@ -112,8 +112,7 @@ def test_padding_changes_nothing_and_arcs_share_one_compilation(study_arc_unpadd
     J2 = jacobians_fn(plan_2, pad)
     assert J2.H.shape[0] == Jp.H.shape[0]  # same padded rows (columns: its own stars)
     after = trace_counts()
-    stages = ("study.propagate_arc", "study.visibility", "study.dynamical_jacobian",
-              "study.measurement_jacobian")
+    stages = ("study.propagate_arc", "study.visibility", "study.arc_jacobian")
     print(f"\ntraces before/after the second arc: "
           f"{ {k: (before[k], after[k]) for k in stages} }")
     assert all(after[k] == before[k] for k in stages), (before, after)
@@ -185,14 +184,14 @@ def test_media_config_errors():
 @pytest.mark.slow
 def test_with_media_equals_recomputed_measurement_jacobian(arc, tables):
     """`with_media` (column scaling, zeroed Doppler media rows) against the
-    measurement-parameter Jacobian recomputed with the other media model: the measurement pass
-    evaluated directly with the ionosphere at X-band and no media in Doppler. The Doppler sigma
+    measurement-parameter Jacobian recomputed with the other media model: `two_way_rows` on the
+    reference trajectory, differentiated directly, with the ionosphere at X-band and no media
+    in Doppler. The Doppler sigma
     is a covariance setting (`arc_noise`), not part of the Jacobians."""
     import dataclasses
 
     import jax.numpy as jnp
 
-    from lumiojax import constants
     from lumiojax.measurements.range import default_params
     from lumiojax.stations import DOPPLER, ESTRACK
     from lumiojax.study import with_media
@@ -205,20 +204,29 @@ def test_with_media_equals_recomputed_measurement_jacobian(arc, tables):
     sig = arc_noise(Jx, dataclasses.replace(_CFG, doppler_sigma_km_s=5e-8))
     assert np.all(sig[J.kind == DOPPLER] == 5e-8)
     assert np.all(sig[J.kind != DOPPLER] == arc_noise(J, _CFG)[J.kind != DOPPLER])
-    # Recompute pass 2 (its radiometric rows) with the other media model.
+    # Recompute the measurement-parameter columns of the radiometric rows with the other media
+    # model: two_way_rows on the reference trajectory, differentiated in its own program.
+    import jax
+
+    from lumiojax.measurements import two_way_rows
+
     sch = plan.schedule
     stations = tuple(ESTRACK[n] for n in sch.stations)
     kind, mask = np.asarray(sch.kind), np.asarray(sch.mask)
     ir = np.flatnonzero((kind == 0) & mask)
     idp = np.flatnonzero((kind == 1) & mask)
     t_rx, s_rx = np.asarray(sch.t_receive), np.asarray(sch.station)
-    arc_rows = {"t_range": jnp.asarray(t_rx[ir]), "s_range": jnp.asarray(s_rx[ir]),
-                "t_doppler": jnp.asarray(t_rx[idp]), "s_doppler": jnp.asarray(s_rx[idp]),
-                "lower": jnp.zeros(0), "upper": jnp.zeros(0)}
     pm = default_params(stations)
-    free = (pm, jnp.asarray(constants.R_MOON), jnp.zeros(0), jnp.zeros(0))
-    H2 = np.asarray(_measurement_jacobian(plan.trajectory, free, arc_rows, eph, eo, stations,
-                                          (8.4e9, False)))
+
+    def rows(p):
+        r, d = two_way_rows(p, jnp.asarray(t_rx[ir]), jnp.asarray(s_rx[ir]),
+                            jnp.asarray(t_rx[idp]), jnp.asarray(s_rx[idp]),
+                            spacecraft_state=plan.trajectory, eph=eph, eo=eo, stations=stations,
+                            doppler_media=False, iono_reference_hz=8.4e9)
+        return jnp.concatenate([r, d])
+
+    H2 = np.concatenate([np.asarray(a).reshape(a.shape[0], -1) for a in
+                         jax.tree.leaves(jax.jit(jax.jacfwd(rows))(pm))], axis=1)
     from lumiojax.propagation import flatten_names
 
     names = _measurement_names(flatten_names(pm), tuple(sch.stations))

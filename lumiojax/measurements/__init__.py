@@ -17,6 +17,7 @@ from .doppler import (
     doppler_2way as doppler_2way,
     hz_to_range_rate as hz_to_range_rate,
     range_rate_to_hz as range_rate_to_hz,
+    two_way_rows as two_way_rows,
 )
 from .range import (
     F_X_DOWNLINK as F_X_DOWNLINK,

@@ -60,6 +60,7 @@ from .common import as_state_fn, check_params, resolve_station, station_daytime
 from .range import F_X_DOWNLINK, LIGHT_TIME_ITERATIONS, resolved_range
 
 __all__ = [
+    "two_way_rows",
     "doppler_2way",
     "range_rate_to_hz",
     "hz_to_range_rate",
@@ -149,3 +150,69 @@ def doppler_2way(
         rates = jax.vmap(rate)(t_r + 0.5 * count_time * jnp.asarray(x))
         return 0.5 * jnp.dot(jnp.asarray(w), rates)
     raise ValueError(f"method must be 'difference' or 'integrated', got {method!r}")
+
+
+def two_way_rows(
+    params: dict,
+    t_range: Float[Array, " n"],
+    s_range,
+    t_doppler: Float[Array, " m"],
+    s_doppler,
+    *,
+    spacecraft_state: Callable,
+    eph,
+    eo: EarthOrientation,
+    stations=ESTRACK,
+    count_time: float = COUNT_TIME,
+    shapiro: bool = True,
+    media: bool = True,
+    doppler_media: bool = True,
+    iterations: int = LIGHT_TIME_ITERATIONS,
+    iono_reference_hz: float = md.IONO_REFERENCE_HZ,
+) -> tuple[Float[Array, " n"], Float[Array, " m"]]:
+    r"""A tracking schedule's range and Doppler rows, with the light time traced once.
+
+    ``range_2way`` at every ``(t_range[i], s_range[i])`` and ``doppler_2way`` (``method=
+    "difference"``) at every ``(t_doppler[j], s_doppler[j])``, the same numbers bit for bit, as
+    one `jax.vmap` of the range over the range epochs and both ends of every count (group or
+    phase delay, day flag and media as per-row arrays). A program holding both kinds of row
+    then holds one light-time solution instead of two, which is what its compile time follows.
+
+    **Arguments:** as `range_2way` and `doppler_2way`, with stations as (possibly traced)
+    integer indices into `stations`; `media` for the range rows, `doppler_media` for the
+    Doppler rows (media in the Doppler rows, static).
+
+    **Returns:** ``(range [km] (n,), doppler [km/s] (m,))``.
+    """
+    st = as_station_tuple(stations)
+    check_params(params, len(st))
+    if not count_time > 0:
+        raise ValueError(f"count_time must be positive [s], got {count_time}")
+    f_ref = float(iono_reference_hz)
+    md.dispersive_scale(f_ref, F_X_DOWNLINK)  # validates the frequency
+    sc_fn = as_state_fn(spacecraft_state)
+    t_r, t_d = jnp.asarray(t_range, dtype=float), jnp.asarray(t_doppler, dtype=float)
+    s_r, s_d = jnp.asarray(s_range), jnp.asarray(s_doppler)
+    n, m = t_r.shape[0], t_d.shape[0]
+    day = jax.vmap(lambda t, i: station_daytime(t, i, st))
+    day_d = day(t_d, s_d)  # the whole count takes the time tag's day flag
+    lo, hi = t_d - 0.5 * count_time, t_d + 0.5 * count_time
+    ts = jnp.concatenate([t_r, lo, hi])
+    idx = jnp.concatenate([s_r, s_d, s_d])
+    days = jnp.concatenate([day(t_r, s_r), day_d, day_d])
+    sign = jnp.concatenate([jnp.ones(n), -jnp.ones(2 * m)])  # group delay; phase delay
+    any_media = media or doppler_media
+    weight = None
+    if any_media and not (media and doppler_media):
+        weight = jnp.concatenate([jnp.full(n, media), jnp.full(2 * m, doppler_media)])
+
+    def rho(t, i, dy, sg, w):
+        return resolved_range(params, t, i, sc_fn, eph, eo, st, shapiro, any_media, iterations,
+                              sg, dy, f_ref, w)
+
+    if weight is None:
+        r = jax.vmap(lambda t, i, dy, sg: rho(t, i, dy, sg, None))(ts, idx, days, sign)
+    else:
+        r = jax.vmap(rho)(ts, idx, days, sign, weight)
+    # Divided by the interval the two float64 epochs span, as doppler_2way.
+    return r[:n], (r[n + m:] - r[n:n + m]) / (hi - lo)

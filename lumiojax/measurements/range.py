@@ -185,15 +185,18 @@ def _media_delay(params, idx, lt, t_r, stations, iono_sign, day, iono_ref_hz):
 
 
 def resolved_range(params, t_r, idx, sc_fn, eph, eo, stations, shapiro, media, iterations,
-                   iono_sign, day, iono_ref_hz=md.IONO_REFERENCE_HZ):
+                   iono_sign, day, iono_ref_hz=md.IONO_REFERENCE_HZ, media_weight=None):
     """The one-way-equivalent two-way range [km] for resolved inputs: what `range_2way` and
     `lumiojax.measurements.doppler_2way` evaluate. `idx`, `sc_fn` as `solve_light_time`;
-    `iono_sign` +1 (group delay) or −1 (phase); `day` the ionosphere's day flag
-    (`station_daytime`); `iono_ref_hz` the frequency of the ionosphere parameters."""
+    `iono_sign` +1 (group delay) or −1 (phase), a number or an array (so that range and phase
+    rows can share one trace); `day` the ionosphere's day flag (`station_daytime`);
+    `iono_ref_hz` the frequency of the ionosphere parameters; `media_weight` (with `media`):
+    None, or a boolean per row, to keep or drop the media delay (a select: exact either way)."""
     lt = solve_light_time(params, t_r, idx, sc_fn, eph, eo, stations, shapiro, iterations)
     rho = 0.5 * C_LIGHT * (lt.tau_down + lt.tau_up)
     if media:
-        rho = rho + _media_delay(params, idx, lt, t_r, stations, iono_sign, day, iono_ref_hz)
+        delay = _media_delay(params, idx, lt, t_r, stations, iono_sign, day, iono_ref_hz)
+        rho = rho + delay if media_weight is None else jnp.where(media_weight, rho + delay, rho)
     return rho
 
 

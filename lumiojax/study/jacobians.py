@@ -1,14 +1,20 @@
 """Stage 2 of the study: one arc's Jacobians, by autodiff only, free of every sigma.
 
 The stacked observables — two-way range and Doppler rows, then occultation times — as a
-function of every parameter, differentiated with `jax.jacfwd` in two passes that share nothing
-but the reference: the *dynamical* parameters (initial state, SRP scale, stochastic batches, GM
-of the Earth and Moon) through the propagation — one dense solve of the variational equations
+function of every parameter, differentiated with one `jax.jacfwd` in one compiled program: the
+*dynamical* parameters (initial state, SRP scale, stochastic batches, GM of the Earth and Moon)
+through the propagation — one dense solve of the variational equations
 (`propagation.linearised`), the observables differentiated through its `LinearTrajectory`
 y(t) + Φ(t)·δp at δp = 0, the same Jacobian as `jax.jacfwd` through `propagate` (to 1e-14 on
-cycle 14) at a quarter of the cost — which also gives Φ(t) = ∂x(t)/∂p on the mapping grid; and
-the *measurement* parameters (Moon radius, star directions, stations, media, EOP) on the fixed
-reference trajectory. Event times are differentiated by the implicit function theorem.
+cycle 14) at a quarter of the cost — which also gives Φ(t) = ∂x(t)/∂p on the mapping grid; the
+*measurement* parameters (Moon radius, star directions, stations, media, EOP) as further
+columns of the same `jax.jacfwd`, on the same trajectory at δp = 0 (the reference). Range and
+Doppler rows share one light-time solution (`measurements.two_way_rows`). Event times are
+differentiated by the implicit function theorem.
+
+One program instead of a dynamical and a measurement pass traces and compiles the observables
+once: the first cycle's Jacobians (full model, cycle 16, all else fixed) 113 s -> 58 s on the
+2-core host, with the quick study's tables byte-identical (`benchmarks/README.md`).
 
 Rows are ordered: radiometric rows of the padded schedule (range and Doppler, with their mask),
 then one row per visible occultation event. Noise and a priori sigmas are not here: they enter
@@ -29,7 +35,7 @@ from .. import constants
 from ..compiled import stage
 from ..estimation.jacobians import OCCULTATION, Jacobians
 from ..estimation.parameters import catalogue_star_sigma
-from ..measurements import doppler_2way, range_2way
+from ..measurements import two_way_rows
 from ..measurements.media import IONO_REFERENCE_HZ, dispersive_scale
 from ..measurements.range import default_params as radiometric_params
 from ..occultation import Star, occultation_time
@@ -122,11 +128,12 @@ def _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations, media_mode
     """Stacked observables: range rows, Doppler rows, occultation times (all padded).
     `media_model`: (ionosphere reference frequency [Hz], media in Doppler), static."""
     f_ref, doppler_media = media_model
-    ctx = dict(spacecraft_state=traj, eph=eph, eo=eo, stations=stations, iono_reference_hz=f_ref)
-    # Range and Doppler rows are evaluated separately (a vmapped cond would run both).
-    rng = jax.vmap(lambda t, s: range_2way(pm, t, s, **ctx))(arc["t_range"], arc["s_range"])
-    dop = jax.vmap(lambda t, s: doppler_2way(pm, t, s, media=doppler_media, **ctx))(
-        arc["t_doppler"], arc["s_doppler"])
+    # Range and Doppler rows in one vmapped light-time solution (range_2way and doppler_2way
+    # of each row, bit for bit).
+    rng, dop = two_way_rows(pm, arc["t_range"], arc["s_range"], arc["t_doppler"],
+                            arc["s_doppler"], spacecraft_state=traj, eph=eph, eo=eo,
+                            stations=stations, doppler_media=doppler_media,
+                            iono_reference_hz=f_ref)
     if arc["lower"].shape[0] == 0:
         return jnp.concatenate([rng, dop])
     # Tangent-plane offsets: α* = Δα cos δ (east) and δ (north), as the estimation names.
@@ -154,46 +161,36 @@ def _merge_dynamical(base, sub):
     return {**base, **sub, "gm": {**base["gm"], **sub["gm"]}}
 
 
-@stage("study.dynamical_jacobian")
-def _dynamical_jacobian(dyn, free, t0, t1, grid, arc, eph, eo, stations, options,
-                        media_model):
-    # Pass 1: everything the dynamics touches. One dense solve of the variational equations
-    # gives y(t) and Φ(t) = ∂y(t)/∂x for every column x; the observables are differentiated
-    # (jax.jacfwd) through the trajectory y(t) + Φ(t)·dx at dx = 0, which is the Jacobian
-    # through the propagation without carrying each column through the solver.
+@stage("study.arc_jacobian")
+def _arc_jacobian(dyn, free_dyn, free_meas, t0, t1, grid, arc, eph, eo, stations, options,
+                  media_model):
+    # One dense solve of the variational equations gives y(t) and Φ(t) = ∂y(t)/∂x for every
+    # dynamical column x; the observables are differentiated (one jax.jacfwd) through the
+    # trajectory y(t) + Φ(t)·dx at dx = 0, together with the measurement parameters: the
+    # Jacobian through the propagation without carrying each column through the solver, and
+    # the observables traced and compiled once for both kinds of column.
     base = dyn.default_params()
-    pm0 = radiometric_params(stations)
-    zeros = jnp.zeros(arc["lower"].shape[0])
-    lin = linearised_split(dyn, free, base, t0, t1, _merge_dynamical, options)
-
-    def h(dx):
-        traj = eqx.tree_at(lambda tr: tr.dp, lin, dx)
-        obs = _observables(traj, pm0, constants.R_MOON, zeros, zeros, arc, eph, eo, stations,
-                           media_model)
-        return obs, traj.states(grid)
-
-    (H, phi), (obs, states) = jax.jacfwd(_with_primal(h), has_aux=True)(lin.dp)
-    return H, phi, states
-
-
-@stage("study.measurement_jacobian")
-def _measurement_jacobian(traj, free, arc, eph, eo, stations, media_model):
-    # Pass 2: measurement parameters on the fixed reference trajectory.
-    x, unravel = ravel_pytree(free)
+    lin = linearised_split(dyn, free_dyn, base, t0, t1, _merge_dynamical, options)
+    x_meas, unravel = ravel_pytree(free_meas)
+    n_dyn = lin.dp.size
 
     def h(x):
-        pm, radius, dra, ddec = unravel(x)
-        return _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations, media_model)
+        traj = eqx.tree_at(lambda tr: tr.dp, lin, x[:n_dyn])
+        pm, radius, dra, ddec = unravel(x[n_dyn:])
+        obs = _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations, media_model)
+        return obs, traj.states(grid)
 
-    return jax.jacfwd(h)(x)
+    (H, phi), (obs, states) = jax.jacfwd(_with_primal(h), has_aux=True)(
+        jnp.concatenate([lin.dp, x_meas]))
+    return H[:, :n_dyn], H[:, n_dyn:], phi[..., :n_dyn], states
 
 
 def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
                   padding: ArcPadding | None = None) -> ArcJacobians:
     """The Jacobians of one arc's observables and of its state on the mapping grid.
 
-    See the module docstring: two `jax.jacfwd` passes, dynamical parameters through the
-    propagation, measurement parameters on the fixed reference. Rows, events and grid epochs are
+    See the module docstring: one `jax.jacfwd`, dynamical parameters through the propagation,
+    measurement parameters on the same reference trajectory. Rows, events and grid epochs are
     padded to `padding` (masked rows; repeated epochs) so that every arc of a study runs the same
     compiled program; stochastic batches after the arc's end (padding of `plan_arc`) are dropped
     from the columns.
@@ -243,14 +240,15 @@ def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
     p_meas0 = radiometric_params(stations)
     base = dyn.default_params()
 
-    # -- pass 1: dynamical parameters through the propagation ------------------------------
+    # -- dynamical parameters through the propagation, measurement parameters beside them --
     free_dyn = (jnp.asarray(plan.y0), {"gm": {"earth": base["gm"]["earth"],
                                                "moon": base["gm"]["moon"]},
                                         "srp_scale": jnp.asarray(plan.srp_scale),
                                         "stochastic": base["stochastic"]})
-    H_dyn, phi, states = _dynamical_jacobian(
-        dyn, free_dyn, jnp.asarray(t0), jnp.asarray(t1), jnp.asarray(grid_p), arc, eph, eo,
-        stations, config.solver_options, config.media_model)
+    free_meas = (p_meas0, jnp.asarray(constants.R_MOON), jnp.zeros(m_ev), jnp.zeros(m_ev))
+    H_dyn, H_meas, phi, states = _arc_jacobian(
+        dyn, free_dyn, free_meas, jnp.asarray(t0), jnp.asarray(t1), jnp.asarray(grid_p), arc,
+        eph, eo, stations, config.solver_options, config.media_model)
     names_all = flatten_names({"y0": free_dyn[0]}) + flatten_names(free_dyn[1])
     # Stochastic batches starting at or after t1 are padding: no observable or state sees them.
     # A mask with the structure of the free parameters, flattened in the columns' order.
@@ -266,11 +264,7 @@ def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
     names_dyn = [names_all[i] for i in keep]
     H_dyn, phi = np.asarray(H_dyn)[:, keep], np.asarray(phi)[:n_grid][:, :, keep]
     states = np.asarray(states)[:n_grid]
-
-    # -- pass 2: measurement parameters on the fixed reference -----------------------------
-    free_meas = (p_meas0, jnp.asarray(constants.R_MOON), jnp.zeros(m_ev), jnp.zeros(m_ev))
-    H_meas = np.asarray(_measurement_jacobian(plan.trajectory, free_meas, arc, eph, eo, stations,
-                                              config.media_model))
+    H_meas = np.asarray(H_meas)
     n_pm = len(flatten_names(p_meas0))
     names_pm = _measurement_names(flatten_names(p_meas0), st_names)
     hips = np.asarray(ev["hip"], dtype=int)
