@@ -515,10 +515,10 @@ class Ephemeris(eqx.Module):
             out.append(_clenshaw(self.coef[k, i, : g.n_coef, :n_comp], s))
         return jnp.stack(out)
 
-    def _chains(self, bodies, center, n_comp: int, t) -> Float[Array, "b comp"]:
-        # r(t) of each body about `center` from the union of their chains, each segment
-        # evaluated once; summed along each chain in its own order (as `position` always has).
-        chains = [self._chain(b, center) for b in bodies]
+    def _chains(self, chains, n_comp: int, t) -> Float[Array, "b comp"]:
+        # r(t) of each body along its (up, down) chain (`_chain`), from the union of the chains,
+        # each segment evaluated once; summed along each chain in its own order (as `position`
+        # always has).
         ks = sorted({k for up, down in chains for k in (*up, *down)})
         if not ks:  # every body is the centre
             return jnp.zeros((len(chains), n_comp))
@@ -549,8 +549,8 @@ class Ephemeris(eqx.Module):
 
         The position vector [km], shape (3,).
         """
-        self._chain(body, center)  # unknown names fail before the epoch is checked
-        return self._chains([body], center, 3, self._check(t))[0]
+        chain = self._chain(body, center)  # unknown names fail before the epoch is checked
+        return self._chains([chain], 3, self._check(t))[0]
 
     def state(self, body: str | int, t: TDB, center: str | int = "ssb") -> State6:
         """Position [km] and velocity [km/s] of `body` relative to `center`, ICRF.
@@ -566,8 +566,8 @@ class Ephemeris(eqx.Module):
 
         ``[x, y, z, vx, vy, vz]``, shape (6,).
         """
-        self._chain(body, center)
-        return self._chains([body], center, 6, self._check(t))[0]
+        chain = self._chain(body, center)
+        return self._chains([chain], 6, self._check(t))[0]
 
     def positions(self, bodies: Sequence[str | int], t: TDB,
                   center: str | int = "ssb") -> Float[Array, "b 3"]:
@@ -577,17 +577,15 @@ class Ephemeris(eqx.Module):
         about the Earth, for instance), in one gather and one recurrence. Use it where several
         bodies are needed at one epoch (a force model, an occultation geometry): the program is
         several times smaller than one `position` per body."""
-        for b in bodies:
-            self._chain(b, center)
-        return self._chains(list(bodies), center, 3, self._check(t))
+        chains = [self._chain(b, center) for b in bodies]
+        return self._chains(chains, 3, self._check(t))
 
     def states(self, bodies: Sequence[str | int], t: TDB,
                center: str | int = "ssb") -> Float[Array, "b 6"]:
         """States [km, km/s] of several `bodies` about one `center` at `t`, shape
         (len(bodies), 6): `state` of each, bit for bit (see `positions`)."""
-        for b in bodies:
-            self._chain(b, center)
-        return self._chains(list(bodies), center, 6, self._check(t))
+        chains = [self._chain(b, center) for b in bodies]
+        return self._chains(chains, 6, self._check(t))
 
     def velocity(self, body: str | int, t: TDB, center: str | int = "ssb") -> Vec3:
         """Velocity of `body` relative to `center`, ICRF [km/s]; see `state`."""
