@@ -87,19 +87,17 @@ def _record(t, t0: float, intlen: float, n: int):
     return i.astype(jnp.int32), (t - mid) / (0.5 * intlen)
 
 
-def _clenshaw(c: Float[Array, "... coef comp"], s) -> Float[Array, "... comp"]:
-    """Σₖ cₖ Tₖ(s) by Clenshaw's recurrence (backward-stable; jvp gives the derivative series).
-    Batched: `c` may have leading axes, with `s` of the same leading shape."""
-    n = c.shape[-2]
-    s = jnp.asarray(s)[..., None]
-    b1 = jnp.zeros_like(c[..., 0, :])
-    b2 = jnp.zeros_like(c[..., 0, :])
+def _clenshaw(c: Float[Array, "coef comp"], s) -> Float[Array, " comp"]:
+    """Σₖ cₖ Tₖ(s) by Clenshaw's recurrence (backward-stable; jvp gives the derivative series)."""
+    n = c.shape[0]
+    b1 = jnp.zeros_like(c[0])
+    b2 = jnp.zeros_like(c[0])
     two_s = 2.0 * s
     # The bracketing is jplephem's (and JPL's): the coefficient is added last, to the small
     # correction, which keeps the outer planets (|r| ~ 5e9 km, ulp ~ 1e-6 km) on the same bits.
     for k in range(n - 1, 0, -1):
-        b1, b2 = c[..., k, :] + (two_s * b1 - b2), b1
-    return c[..., 0, :] + (s * b1 - b2)
+        b1, b2 = c[k] + (two_s * b1 - b2), b1
+    return c[0] + (s * b1 - b2)
 
 
 def _pairwise_sum(terms: Sequence[Array]) -> Array:
