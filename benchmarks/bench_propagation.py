@@ -139,8 +139,11 @@ class ScipyPointMass:
 # -- heyoka: Earth–Moon–Sun 3-body + spacecraft, variational equations ----------------------------
 
 
-def heyoka_system(hy, with_gm: bool):
-    """Geocentric EMS 3-body problem plus a massless spacecraft; variational args, ODE system."""
+def heyoka_ems(hy):
+    """Geocentric EMS 3-body problem plus a massless spacecraft, as heyoka (var, rhs) pairs, and
+    the spacecraft's, Moon's and Sun's state variables. The spacecraft's accelerations use the
+    parameters par[0..2] = GM of Earth, Moon, Sun (their derivatives are the GM columns); the
+    bodies' own motion uses the nominal numbers, as a fixed ephemeris would."""
     names = ["x", "y", "z", "vx", "vy", "vz"]
     sc = hy.make_vars(*names)
     moon = hy.make_vars(*[f"m_{n}" for n in names])
@@ -154,8 +157,6 @@ def heyoka_system(hy, with_gm: bool):
         kd, kb = cube(d), cube(rb)
         return [gm * (d[i] * kd - rb[i] * kb) for i in range(3)]
 
-    # The spacecraft uses parameters par[0..2] = GM of Earth, Moon, Sun (their derivatives are the
-    # GM columns); the bodies' own motion uses the nominal numbers, as a fixed ephemeris would.
     ge, gmn, gs = (hy.par[i] for i in range(3))
     r, rm, rs = sc[:3], moon[:3], sun[:3]
     km, ks = cube(rm), cube(rs)
@@ -168,6 +169,12 @@ def heyoka_system(hy, with_gm: bool):
     sys = []
     for v, a in ((sc, a_sc), (moon, a_m), (sun, a_s)):
         sys += [(v[i], v[i + 3]) for i in range(3)] + [(v[i + 3], a[i]) for i in range(3)]
+    return sys, (sc, moon, sun)
+
+
+def heyoka_system(hy, with_gm: bool):
+    """`heyoka_ems` with its variational equations in the spacecraft's state (and the GMs)."""
+    sys, (sc, _, _) = heyoka_ems(hy)
     args = list(sc) + ([hy.par[0], hy.par[1], hy.par[2]] if with_gm else [])
     return hy.var_ode_sys(sys, args, order=1)
 

@@ -16,8 +16,7 @@ __all__ = [
     "pad_pow2",
     "MIN_SCAN",
     "MIN_COARSE",
-    "MIN_FINE_SAMPLES",
-    "MAX_GROUP_ROW_FLOOR",
+    "MIN_CANDIDATES",
     "MAX_FINE_PER_INTERVAL",
     "MIN_CAPACITY",
     "VISIBILITY_FLOOR",
@@ -37,15 +36,10 @@ __all__ = [
 MIN_SCAN = 1024
 #: Epochs of the coarse screening grid (vmapped over time for every star): padded by repeating
 #: t1, whose zero-width intervals are cut off again before the flags are read.
-MIN_COARSE = 512
-#: Entries of the flat list of fine-sample epochs (the star-independent geometry of all flagged
-#: intervals, padded by repeating its first epoch); also the number of samples a group of
-#: candidates with one sample count is padded towards (see `MAX_GROUP_ROW_FLOOR`).
-MIN_FINE_SAMPLES = 1 << 17
-#: Cap of the row floor of one candidate group: a group of candidates of `mb` samples each is
-#: padded to at least ``min(MAX_GROUP_ROW_FLOOR, MIN_FINE_SAMPLES // mb)`` rows (repeating its
-#: first candidate), so at most 512 rows of padding per group.
-MAX_GROUP_ROW_FLOOR = 512
+MIN_COARSE = 128
+#: Candidate (star, coarse interval) pairs of the subdivision stage: padded to a power of two,
+#: at least this (repeating the first candidate, whose duplicate brackets are dropped).
+MIN_CANDIDATES = 256
 #: Largest power-of-two fine-sample count of one coarse interval: the buckets that group the
 #: candidates into static shapes stop here (the fine step of a longer interval is then coarser
 #: than asked; `Events.step` reports the smallest step used).

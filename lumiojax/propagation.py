@@ -229,7 +229,7 @@ def _arc_epoch(t, t0, t1, what: str):
         msg = (f"epoch outside the propagated arc: {float(t):.3f} s TDB is not in "
                f"[{float(t0):.3f}, {float(t1):.3f}] (or not finite); propagate over an interval "
                "that covers it")
-    t = checks.check(t, (t < t0 - 1e-6) | (t > t1 + 1e-6) | ~jnp.isfinite(t), msg)
+    t = checks.error_if(t, (t < t0 - 1e-6) | (t > t1 + 1e-6) | ~jnp.isfinite(t), msg)
     # Clip only what lies outside (the 1-µs slack): jnp.clip's derivative is 1/2 at a bound,
     # which would halve d state/dt exactly at t0 or t1.
     inside = (t >= t0) & (t <= t1)

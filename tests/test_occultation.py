@@ -256,6 +256,77 @@ def test_eml2_search_matches_brute_force(eml2, eml2_events, catalog, eph):
     print(f"max |t_ours - t_brute| = {worst * 1e3:.4f} ms (tolerance 1 ms)")
 
 
+def test_subdivision_finds_every_sign_change_of_the_dense_fine_grid(eml2, catalog, eph):
+    # The search's guarantee rests on this: its subdivision returns exactly the brackets that
+    # sampling every star on the whole fine grid would give. The 15-day arc, coarse step
+    # 16384 s (so that short chords fall inside one coarse interval, both ends above the
+    # limb, where only the Lipschitz bound keeps them) and fine step 32 s. The dense
+    # reference evaluates our own E at every fine epoch, written as the search's docstring
+    # defines them (t_k + w_k i / m_k), for every star that comes within 3 deg of the Moon's
+    # limb (an angular prefilter in numpy on a 10-min grid: the Moon moves < 0.7 deg per
+    # 5 min across the sky here). A subdivision that pruned with a bound 500x too tight
+    # found 643 of the 1909 brackets (checked when this test was written).
+    t0, t1 = eml2["t0"], eml2["t1"]
+    H, h = 16384.0, 32.0
+    ev = occ.find_events(eml2["traj"], catalog, eph, t0, t1, coarse_step=H, step=h)
+    nc = math.ceil((t1 - t0) / H - 1e-9)
+    tc = np.minimum(t0 + H * np.arange(nc + 1), t1)
+    tc[-1] = t1
+    w = np.diff(tc)
+    m = [1 << max(0, math.ceil(wk / h - 1e-9) - 1).bit_length() for wk in w]
+    fine = [tc[k] + w[k] * (np.arange(m[k] + 1) / m[k]) for k in range(nc)]
+
+    ts = np.arange(t0, t1 + 1.0, 600.0)
+    states = np.asarray(eqx.filter_jit(lambda tr, x: jax.vmap(tr.state)(x))(eml2["traj"], ts))
+    geo = _BruteGeometry(_kernel(), ts, states)
+    d, _ = geo(ts)
+    ra, dec = np.asarray(catalog.ra), np.asarray(catalog.dec)
+    r0 = np.stack([np.cos(dec) * np.cos(ra), np.cos(dec) * np.sin(ra), np.sin(dec)], axis=1)
+    dist = np.linalg.norm(d, axis=1)
+    sep = np.arccos(np.clip(r0 @ (d / dist[:, None]).T, -1.0, 1.0))
+    near = np.flatnonzero(np.any(sep < np.arcsin(R_MOON / dist) + math.radians(3.0), axis=1))
+    assert near.size > 0
+
+    e_of = eqx.filter_jit(
+        jax.vmap(jax.vmap(lambda tr, st, t: occ.event_function(tr, eph, st, t, R_MOON),
+                          in_axes=(None, None, 0)), in_axes=(None, 0, None))
+    )  # fmt: skip
+    cols = (catalog.ra, catalog.dec, catalog.parallax, catalog.pm_ra, catalog.pm_dec)
+    stars = occ.Star(*(np.asarray(x)[near] for x in cols))
+    ref = set()
+    for tk in fine:
+        e = np.asarray(e_of(eml2["traj"], stars, jnp.asarray(tk)))
+        for j, i in zip(*np.nonzero((e[:, :-1] > 0) != (e[:, 1:] > 0))):
+            ref.add((int(near[j]), float(tk[i]), float(tk[i + 1])))
+    a = ev.to_numpy(include_grazing=True)
+    ours = {(int(r), float(lo), float(hi)) for r, lo, hi in zip(a["star"], a["lower"], a["upper"])}
+    print(f"\n15 days: {len(ours)} brackets from the subdivision, {len(ref)} on the dense grid of "
+          f"{near.size} stars near the Moon; {ev.candidates} candidate intervals")
+    assert int(ev.count) == len(ours) and len(ref) > 0
+    assert ours == ref
+
+
+@pytest.mark.slow  # compiles the subdivision for two more work-list sizes (~3 s)
+def test_subdivision_overflow_retries_with_more_slots(eml2, eml2_events, catalog, eph,
+                                                      monkeypatch):
+    # With a work list only as long as the candidate list, the subdivision's first pass
+    # overflows (each candidate interval has two halves): find_events must retry with 4x the
+    # slots until the list holds, and return the events of the default search.
+    from lumiojax.occultation import search
+
+    calls = []
+    real = search._subdivide
+    monkeypatch.setattr(search, "_subdivide",
+                        lambda *a, **k: calls.append(k["width"]) or real(*a, **k))  # fmt: skip
+    monkeypatch.setattr(search, "WIDTH_FACTOR", 1)
+    ev = occ.find_events(eml2["traj"], catalog, eph, eml2["t0"], eml2["t1"])
+    print(f"\nsubdivision work-list sizes tried: {calls}; {int(ev.count)} events")
+    assert len(calls) >= 2 and all(b == 4 * a for a, b in zip(calls, calls[1:]))
+    for k in ("t", "star", "lower", "upper", "kind", "mask", "dEdt"):
+        np.testing.assert_array_equal(np.asarray(getattr(ev, k)),
+                                      np.asarray(getattr(eml2_events, k)))  # fmt: skip
+
+
 def test_eml2_roots_are_refined_below_1us(eml2, eml2_events, catalog, eph):
     # E at t* ± 1 µs must straddle zero: the root is within 1 µs (our own E, checked on a slope).
     a = eml2_events.to_numpy()
@@ -395,10 +466,9 @@ def test_capacity_overflow_is_reported(eml2, eml2_events, catalog, eph):
 
 @pytest.mark.slow
 def test_an_arc_of_equal_length_reuses_the_compiled_search(eml2, eml2_events, catalog, eph):
-    # The search's stages take every arc-dependent value as an array, so a second 15-day arc
-    # (a day later) runs the compiled speed scan, coarse screen, flat geometry and refinement
-    # of the first (counted by eqx.debug.assert_max_traces); only the candidate buckets may
-    # take new shapes.
+    # The search's stages take every arc-dependent value as an array, padded to powers of two,
+    # so a second 15-day arc (a day later) runs the compiled speed scan, screen, subdivision
+    # and refinement of the first (counted by eqx.debug.assert_max_traces).
     from lumiojax.compiled import trace_counts
     from lumiojax.propagation import propagate
 
@@ -407,7 +477,7 @@ def test_an_arc_of_equal_length_reuses_the_compiled_search(eml2, eml2_events, ca
     before = trace_counts()
     ev = occ.find_events(traj, catalog, eph, t0, t1)
     after = trace_counts()
-    stages = ("occultation.speed_scan", "occultation.coarse_flags", "occultation.flat_geometry",
+    stages = ("occultation.speed_scan", "occultation.screen", "occultation.subdivide",
               "occultation.refine")
     print(f"\ntraces before/after: { {k: (before[k], after[k]) for k in stages} }; "
           f"{int(ev.count)} events")

@@ -36,11 +36,21 @@ _ROOT_ATOL = 2e-7
 _ROOT_MAX_STEPS = 100
 
 
-def solve_bracket(fn, args, lower, upper):
-    """Root of fn(t, args) in [lower, upper] by bisection; (t, dE/dt, converged)."""
+def solve_bracket(fn, args, lower, upper, *, ends=None, slope_in_loop: bool = False):
+    """Root of fn(t, args) in [lower, upper] by bisection; (t, dE/dt, converged, E(lower)).
+
+    `ends`: (E(lower), E(upper)) where the caller has them (the search does), else evaluated
+    here. `slope_in_loop`: take dE/dt from a JVP inside the bisection's own evaluations, at the
+    last midpoint evaluated (within the 2e-7 s tolerance of t: a relative change of dE/dt of
+    |Ë/Ė| · 2e-7 s, ~1e-10 for an occultation), instead of a separate JVP at t: one copy of fn
+    in the compiled program instead of two, for the search's refinement.
+    """
     width = upper - lower
-    e_lo = fn(lower, args)
-    e_hi = fn(upper, args)
+    if ends is None:
+        # Both ends in one vmapped evaluation: one copy of fn in the program, not two.
+        e_lo, e_hi = jax.vmap(fn, in_axes=(0, None))(jnp.stack([lower, upper]), args)
+    else:
+        e_lo, e_hi = ends
     ok = (e_lo > 0.0) != (e_hi > 0.0)
     slope = e_hi - e_lo
     slope = jnp.where(ok & (slope != 0.0), slope / width, 1.0)
@@ -49,7 +59,11 @@ def solve_bracket(fn, args, lower, upper):
     # tolerance serves both of Bisection's tests. A bracket with no sign change gets a dummy
     # residual (root at the midpoint) rather than an error, so padded slots run under vmap.
     def residual(s, a):
-        return jnp.where(ok, fn(lower + s, a) / slope, s - 0.5 * width)
+        if slope_in_loop:
+            e, de = jax.jvp(lambda τ: fn(τ, a), (lower + s,), (jnp.ones_like(s),))
+        else:
+            e, de = fn(lower + s, a), None
+        return jnp.where(ok, e / slope, s - 0.5 * width), de
 
     sol = optx.root_find(
         residual,
@@ -57,13 +71,17 @@ def solve_bracket(fn, args, lower, upper):
         0.5 * width,
         args=args,
         options=dict(lower=jnp.zeros_like(width), upper=width),
+        has_aux=True,
         max_steps=_ROOT_MAX_STEPS,
         throw=False,
     )
     t = lower + sol.value
-    dEdt = jax.jvp(lambda τ: fn(τ, args), (t,), (jnp.ones_like(t),))[1]
+    if slope_in_loop:
+        dEdt = sol.aux
+    else:
+        dEdt = jax.jvp(lambda τ: fn(τ, args), (t,), (jnp.ones_like(t),))[1]
     converged = ok & (sol.result == optx.RESULTS.successful)
-    return t, dEdt, converged
+    return t, dEdt, converged, e_lo
 
 
 @eqx.filter_custom_jvp
@@ -75,7 +93,7 @@ def _event_time_core(args, lower, upper, *, fn, graze_threshold):
 def _event_time_core_jvp(primals, tangents, *, fn, graze_threshold):
     args, lower, upper = primals
     t_args = tangents[0]
-    t, dEdt, _ = solve_bracket(fn, args, lower, upper)
+    t, dEdt, _, _ = solve_bracket(fn, args, lower, upper)
     if t_args is None or not jax.tree_util.tree_leaves(t_args):
         return t, None
     # Implicit function theorem on E(t*(p), p) = 0: dt* = −(∂E/∂p · dp) / (∂E/∂t). The bracket

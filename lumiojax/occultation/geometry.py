@@ -34,11 +34,15 @@ the two iterations used (`_LIGHT_TIME_ITERATIONS`) the error is ≤ 1.3 s · (1.
 i.e. ≤ 1e-10 km of lunar motion. Derivatives flow through the iterations.
 
 **Rounding.** $d$ is built from geocentric pieces (Moon about the Earth, the observer about the
-Earth) plus the Earth's barycentric displacement over τ by its Taylor series
-$-\tau v_E + \tfrac12\tau^2 a_E$ (the cubic term is < 1e-12 km), never as a difference of two
+Earth) plus the Moon's barycentric displacement over τ by its Taylor series
+$-\tau v_M + \tfrac12\tau^2 a_M$ ($v_M$, $a_M$: the Moon's barycentric velocity and
+acceleration at $t$, from one JVP of its ephemeris state), never as a difference of two
 barycentric positions of 1.5e8 km (whose rounding, 3e-8 km, would be 0.3 µs of timing noise and
-ruin finite-difference checks). What remains is the epoch itself: float64 resolves 1.2e-7 s
-at 2028 (8.8e8 s past J2000), the floor of every event time here.
+ruin finite-difference checks). The cubic term left out is $\tau^3 |\dddot r_M|/6$ ≤ 3e-12 km
+for τ ≤ 1.4 s (the geocentric lunar jerk, $a\,ω$ ≈ 7e-12 km/s³, dominates), 1e-14 km at EML2.
+So the Moon is evaluated once per epoch, not once per light-time iteration. What remains is the
+epoch itself: float64 resolves 1.2e-7 s at 2028 (8.8e8 s past J2000), the floor of every event
+time here.
 """
 
 from __future__ import annotations
@@ -71,29 +75,26 @@ def _safe_norm(x: Array) -> Array:
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x2, 1.0)), 0.0)
 
 
-def _earth_kinematics(eph, t):
-    """The Earth's barycentric position, velocity and acceleration at t (ICRF, km, s)."""
-    pos = lambda s: eph.position("earth", s, "ssb")
-    vel = lambda s: jax.jvp(pos, (s,), (jnp.ones_like(s),))[1]
-    r = pos(t)
-    v, a = jax.jvp(vel, (t,), (jnp.ones_like(t),))
-    return r, v, a
-
-
 def moon_geometry(observer, eph, t) -> tuple[Vec3, Vec3, Array]:
     """d = r_moon(t − τ) − r_obs(t), the observer's barycentric position, and τ."""
     t = jnp.asarray(t, dtype=float)
     x_obs = observer.state(t)[:3]
-    r_e, v_e, a_e = _earth_kinematics(eph, t)
+    r_m = eph.position("moon", t, "earth")
+    # The Moon's barycentric velocity and acceleration (one JVP of its state about the SSB).
+    sm, dsm = jax.jvp(lambda s: eph.state("moon", s, "ssb"), (t,), (jnp.ones_like(t),))
+    v_m, a_m = sm[3:], dsm[3:]
 
     def d_of(τ):
-        # Geocentric pieces plus the Earth's barycentric displacement over τ (see "Rounding").
-        return eph.position("moon", t - τ, "earth") - x_obs - τ * v_e + (0.5 * τ * τ) * a_e
+        # The Moon's barycentric displacement over τ by its Taylor series, added to geocentric
+        # pieces (see "Rounding").
+        return r_m - x_obs - τ * v_m + (0.5 * τ * τ) * a_m
 
-    τ = jnp.linalg.norm(eph.position("moon", t, "earth") - x_obs) / C_LIGHT
+    τ = jnp.linalg.norm(r_m - x_obs) / C_LIGHT
     for _ in range(_LIGHT_TIME_ITERATIONS):
         τ = jnp.linalg.norm(d_of(τ)) / C_LIGHT
-    return d_of(τ), r_e + x_obs, τ
+    # The observer about the SSB: the Earth there is the Moon's barycentric position less its
+    # geocentric one, to the 3e-8 km rounding of 1.5e8 km, which only the parallax sees.
+    return d_of(τ), sm[:3] - r_m + x_obs, τ
 
 
 def light_time(observer, eph, t: TDB) -> Float[Array, ""]:
@@ -123,7 +124,7 @@ def _ray_distance(d: Vec3, u: Vec3) -> Array:
 
 def _check_radius(moon_radius):
     ξ = jnp.asarray(moon_radius, dtype=float)
-    return checks.check(
+    return checks.error_if(
         ξ,
         ~(ξ > 0.0) | ~jnp.isfinite(ξ),
         "moon_radius must be a positive, finite length in km (R_MOON = 1737.4 km)",

@@ -1,9 +1,11 @@
 r"""The occultation search over a catalogue and an arc: `find_events` and its `Events`.
 
 Host-side orchestration of four jitted, vmapped stages (a Lipschitz bound from a speed scan, a
-coarse screen of every star, fine sampling of the flagged intervals, bisection of every
-bracket), with static shapes padded to powers of two (`lumiojax.padding`) so that repeated
-calls do not recompile; see `find_events`.
+screen of every star by matrix products, subdivision of the flagged intervals, bisection of
+every bracket), with static shapes padded to powers of two (`lumiojax.padding`) so that
+repeated calls do not recompile; see `find_events`. The stages are traced without the
+per-evaluation input checks (`checks.unchecked`): `find_events` checks the arc against the
+ephemeris, the observer and ξ on the host first, so the compiled stages hold no host callback.
 
 **Ingress and egress (sign convention).** Here *ingress* is the disappearance of the star (the
 observer enters the shadow cylinder: $E$ goes from + to −, $\dot E < 0$) and *egress* its
@@ -17,7 +19,9 @@ negative outside the shadow), or for the star's *ingress into view*. Use `kind` 
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 import warnings
 
 import equinox as eqx
@@ -26,20 +30,21 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ..compiled import stage
+from .. import checks
+from ..compiled import stage, trace_counts
 from ..constants import R_MOON
 from ..padding import (
     MAX_FINE_PER_INTERVAL,
-    MAX_GROUP_ROW_FLOOR,
+    MIN_CANDIDATES,
     MIN_CAPACITY,
     MIN_COARSE,
-    MIN_FINE_SAMPLES,
     MIN_SCAN,
     next_pow2,
+    pad_index,
     pad_pow2,
 )
 from ..protocols import TrajectoryLike, span
-from ..stars import catalog_stars
+from ..stars import JULIAN_YEAR, T_HIPPARCOS, Star, catalog_stars, direction_terms
 from .event import GRAZE_THRESHOLD, solve_bracket
 from .geometry import event_from_geometry, moon_geometry, packed_event_function
 
@@ -52,6 +57,15 @@ EGRESS = 1
 #: Margin [km/s] added to the Lipschitz bound of E: covers the rotation of û (proper motion and
 #: parallax: < 1e-6 km/s at lunar distance for any Hipparcos star) many times over.
 _LIPSCHITZ_MARGIN = 1e-3
+#: Slots of the subdivision's work list per (padded) candidate; an overflow is retried with 4x.
+WIDTH_FACTOR = 4
+#: Default coarse step as a multiple of ξ/L: a slack L·H of 4ξ flags a few more intervals but
+#: screens 4x fewer epochs than H = ξ/L (15-day EML2 arc: 359 against 349 candidates, the
+#: screen 6 ms against 19 ms).
+_SLACK = 4.0
+#: Sub-intervals (and brackets) evaluated together: the work unit of the subdivision's passes
+#: and of the refinement, so their work follows the count of live entries, not the padding.
+_CHUNK = 128
 
 
 class Events(eqx.Module):
@@ -70,7 +84,7 @@ class Events(eqx.Module):
     and scalars `count` (sign changes found, which may exceed the capacity), `overflow`
     (count > capacity: events were dropped), plus the static search settings `step`,
     `coarse_step` [s], `moon_radius` [km], `graze_threshold` [km/s], `candidates` (star ×
-    coarse-interval pairs that were sampled finely).
+    coarse-interval pairs that were subdivided).
     """
 
     t: Float[Array, " capacity"]
@@ -138,15 +152,31 @@ class Events(eqx.Module):
 
 
 # -- Stages (jitted) -------------------------------------------------------------------------------
+def _prechecked(fn):
+    """Trace a stage without the per-evaluation checks of `checks.error_if` (epochs inside the
+    ephemeris window, the observer's span, ξ > 0): `find_events` makes them on the host, on the
+    arc's bounds, before any stage runs (`_check_span`). The stages then hold no host callback,
+    so XLA may fuse their loops and the persistent compilation cache may keep them."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with checks.unchecked():
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
 def _relative_velocity(observer, eph, t):
-    # ḋ = v_moon(t − τ)(1 − τ̇) − v_obs(t) − (Earth's τ-displacement)˙; the τ̇ terms are 1e-4 of it
-    # and covered by the 10 % margin of the Lipschitz bound. The observer's own velocity is used
-    # (not a JVP of its position), which is right at the ends of a propagated arc too.
+    # ḋ = v_moon − v_obs − (τ v_M − ½τ² a_M)˙ (`geometry.moon_geometry`); the light-time terms,
+    # τ̇ v_M ≲ 1e-4 km/s and τ a_M ≲ 1e-5 km/s, are covered by the 10 % margin of the Lipschitz
+    # bound. The observer's own velocity is used (not a JVP of its position), which is right at
+    # the ends of a propagated arc too.
     v_obs = observer.state(t)[3:]
     return eph.state("moon", t, "earth")[3:] - v_obs
 
 
 @stage("occultation.speed_scan")
+@_prechecked
 def _speed_scan(observer, eph, ts):
     """Largest relative speed and largest change of the relative velocity on a scan grid."""
     v = jax.vmap(lambda t: _relative_velocity(observer, eph, t))(ts)
@@ -154,10 +184,40 @@ def _speed_scan(observer, eph, ts):
     return jnp.max(jnp.linalg.norm(v, axis=1)), jnp.max(dv)
 
 
-@stage("occultation.coarse_flags")
-def _coarse_flags(observer, eph, stars, tc, ξ, *, batch_size):
-    """Flag (star, interval) pairs where a Lipschitz lower bound of E is ≤ 0; also L."""
-    d, r_obs, _ = jax.vmap(lambda t: moon_geometry(observer, eph, t))(tc)
+def _may_hold_root(ea, eb, slack):
+    """Whether an interval with end values ea, eb of an L-Lipschitz E, and L × width = slack,
+    can hold a root: a sign change, or neither bound excludes one. On the interval
+    min E ≥ (ea + eb − slack)/2 and max E ≤ (ea + eb + slack)/2, so ends of one sign with
+    |ea| + |eb| > slack leave no root (above the limb, or hidden all through)."""
+    return ((ea > 0.0) != (eb > 0.0)) | (jnp.abs(ea) + jnp.abs(eb) <= slack)
+
+
+def _screen_values(terms, tau, d, b, ξ):
+    """E [km] of the stars with `direction_terms` `terms` at epochs with Julian years `tau`,
+    geometry d, b (observer's barycentric position): (n_stars, n_epochs), by matrix products."""
+    r0, m, c = terms
+    dd = jnp.sum(d * d, axis=1)
+    # u ∝ x = r0 + τ m − c b, so x·d and |x|² are sums of products of a star term and an
+    # epoch term: matrix products over the whole batch of stars.
+    xd = r0 @ d.T + (m @ d.T) * tau - c[:, None] * jnp.sum(b * d, axis=1)
+    xx = (
+        jnp.sum(r0 * r0, axis=1)[:, None]
+        + 2.0 * jnp.sum(r0 * m, axis=1)[:, None] * tau
+        + jnp.sum(m * m, axis=1)[:, None] * tau**2
+        - 2.0 * c[:, None] * (r0 @ b.T + (m @ b.T) * tau)
+        + (c**2)[:, None] * jnp.sum(b * b, axis=1)
+    )
+    s = xd / jnp.sqrt(xx)
+    # ρ = |d − (û·d) û| where û·d > 0, |d| otherwise (`geometry._ray_distance`).
+    rho = jnp.where(s > 0.0, jnp.sqrt(jnp.maximum(dd - s * s, 0.0)), jnp.sqrt(dd))
+    return rho - ξ
+
+
+@stage("occultation.screen")
+@_prechecked
+def _screen(observer, eph, stars, tc, ξ, *, batch_size):
+    """Flags of the (star, interval) pairs that may hold a root (`_may_hold_root`), and L_k."""
+    d, b, _ = jax.vmap(lambda t: moon_geometry(observer, eph, t))(tc)
     v = jax.vmap(lambda t: _relative_velocity(observer, eph, t))(tc)
     speed = jnp.linalg.norm(v, axis=1)
     # Local bound of |dE/dt| on each interval: the larger end speed, +10 %, plus the change of
@@ -168,48 +228,175 @@ def _coarse_flags(observer, eph, stars, tc, ξ, *, batch_size):
         + _LIPSCHITZ_MARGIN
     )
     slack = L * (tc[1:] - tc[:-1])
+    tau = (tc - T_HIPPARCOS) / JULIAN_YEAR
+    terms = direction_terms(stars)
 
-    def one_star(star):
-        e = jax.vmap(lambda t, dd, rr: event_from_geometry(star, t, dd, rr, ξ))(tc, d, r_obs)
-        # min over [t_k, t_{k+1}] of E ≥ (E_k + E_{k+1} − L_k (t_{k+1} − t_k)) / 2.
-        return 0.5 * (e[:-1] + e[1:] - slack) <= 0.0
+    def batch(tr):
+        e = _screen_values(tr, tau, d, b, ξ)
+        return _may_hold_root(e[:, :-1], e[:, 1:], slack)
 
-    return jax.lax.map(one_star, stars, batch_size=batch_size), L
-
-
-@stage("occultation.flat_geometry")
-def _flat_geometry(observer, eph, ts, *, batch_size):
-    """d and r_obs at a flat list of epochs (the fine samples of all flagged intervals)."""
-    d, r_obs, _ = jax.lax.map(lambda t: moon_geometry(observer, eph, t), ts, batch_size=batch_size)
-    return d, r_obs
+    n = terms[2].shape[0]
+    nb = -(-n // batch_size)
+    pad = lambda x: jnp.concatenate([x, jnp.repeat(x[:1], nb * batch_size - n, axis=0)])
+    tb = jax.tree_util.tree_map(lambda x: pad(x).reshape(nb, batch_size, *x.shape[1:]), terms)
+    flags = jax.lax.map(batch, tb).reshape(nb * batch_size, -1)[:n]
+    return flags, L
 
 
-@stage("occultation.candidate_changes")
-def _candidate_changes(stars, ts, d, r_obs, idx, ξ, *, batch_size):
-    """Sign changes of E along each candidate's fine samples (rows of idx into the flat arrays).
+@stage("occultation.subdivide")
+@_prechecked
+def _subdivide(observer, eph, stars, a, w, L, level, ξ, *, width):
+    """Brackets of every sign change of E on the dyadic fine grids of the candidate intervals.
 
-    vmapped over a candidate's samples with the star fixed, so the star's trigonometry is done
-    once per candidate, not once per sample.
+    Candidate c is the coarse interval [a_c, a_c + w_c] of star c, whose fine grid has
+    2^level_c steps. Each pass halves every active sub-interval and keeps a half only where E
+    changes sign across it or its Lipschitz lower bound (E_a + E_b − L_c w)/2 is ≤ 0: exactly
+    the sign changes of the full fine grid, at the cost of the sub-intervals near E = 0.
+    `width` slots of work; returns (c, lo, hi) of up to `width` brackets, their count, and
+    whether the work list overflowed.
     """
 
-    def one(args):
-        star, ii = args
-        e = jax.vmap(lambda i: event_from_geometry(star, ts[i], d[i], r_obs[i], ξ))(ii)
-        neg = e <= 0.0
-        return neg[1:] != neg[:-1]
+    def node(c, i, lv):
+        # The fine grid's epochs as the dense search would write them, a + w (i / 2^level).
+        return a[c] + w[c] * (i.astype(float) * jnp.exp2(-lv.astype(float)))
 
-    return jax.lax.map(one, (stars, idx), batch_size=batch_size)
+    def e_at(c, t):
+        st = jax.tree_util.tree_map(lambda x: x[c], stars)
+        dd, rr, _ = moon_geometry(observer, eph, t)
+        return event_from_geometry(st, t, dd, rr, ξ)
+
+    n = a.shape[0]
+    e_of = jax.vmap(e_at)
+    c0 = jnp.arange(n)
+    zero = jnp.zeros(n, int)
+    pad = lambda x, fill: jnp.concatenate([x, jnp.full(width - x.shape[0], fill, x.dtype)])
+    # Pass 0 evaluates E at both ends of every candidate interval, through the same chunked
+    # evaluation as the midpoints of the later passes (one copy of E in the program).
+    c2 = jnp.concatenate([c0, c0])
+    nq = max(width, 2 * n)  # slots of an evaluation pass
+    padq = lambda x, fill: jnp.concatenate([x, jnp.full(nq - x.shape[0], fill, x.dtype)])
+    q0_c, q0_t = padq(c2, 0), padq(node(c2, jnp.concatenate([zero, zero + 1]), 0 * c2), a[0])
+    init = dict(
+        lv=jnp.asarray(-1),
+        n_act=jnp.asarray(n),
+        c=pad(c0, 0),
+        i=pad(zero, 0),
+        ea=jnp.ones(width),
+        eb=jnp.ones(width),
+        out_c=jnp.zeros(width, int),
+        out_lo=jnp.zeros(width),
+        out_hi=jnp.zeros(width),
+        out_ea=jnp.zeros(width),
+        out_eb=jnp.zeros(width),
+        n_out=jnp.asarray(0),
+        overflow=jnp.asarray(False),
+    )
+
+    def compact(keep, values, fill_to, offset, dest):
+        pos = jnp.where(keep, offset + jnp.cumsum(keep) - 1, fill_to)
+        return [d.at[pos].set(v, mode="drop") for d, v in zip(dest, values)]
+
+    def evaluate(qc, qt, count):
+        # E at the first `count` queries only, `_CHUNK` at a time (work ∝ the active count).
+        def chunk(k, em):
+            at = k * _CHUNK
+            cc = jax.lax.dynamic_slice_in_dim(qc, at, _CHUNK)
+            tt = jax.lax.dynamic_slice_in_dim(qt, at, _CHUNK)
+            return jax.lax.dynamic_update_slice_in_dim(em, e_of(cc, tt), at, 0)
+
+        return jax.lax.fori_loop(0, (count + _CHUNK - 1) // _CHUNK, chunk, jnp.ones(nq))
+
+    def start(s, em):
+        return dict(s, lv=jnp.asarray(0), ea=pad(em[:n], 1.0), eb=pad(em[n : 2 * n], 1.0))
+
+    def split_pass(s, em):
+        lv = s["lv"]
+        active = jnp.arange(width) < s["n_act"]
+        change = (s["ea"] > 0.0) != (s["eb"] > 0.0)
+        done = lv >= level[s["c"]]
+        emit = active & done & change
+        split = active & ~done
+        lvv = jnp.full(width, lv)
+        out_c, out_lo, out_hi, out_ea, out_eb = compact(
+            emit,
+            (s["c"], node(s["c"], s["i"], lvv), node(s["c"], s["i"] + 1, lvv), s["ea"], s["eb"]),
+            width,
+            s["n_out"],
+            (s["out_c"], s["out_lo"], s["out_hi"], s["out_ea"], s["out_eb"]),
+        )
+        n_out = s["n_out"] + jnp.sum(emit)
+        # Children of the split sub-intervals, at level lv + 1 (em: E at their midpoints).
+        half = w[s["c"]] * jnp.exp2(-(lv + 1.0))
+        ch_c = jnp.concatenate([s["c"], s["c"]])
+        ch_i = jnp.concatenate([2 * s["i"], 2 * s["i"] + 1])
+        em = em[:width]
+        ch_a = jnp.concatenate([s["ea"], em])
+        ch_b = jnp.concatenate([em, s["eb"]])
+        h2 = jnp.concatenate([half, half])
+        keep = jnp.concatenate([split, split]) & _may_hold_root(ch_a, ch_b, L[ch_c] * h2)
+        n_act = jnp.sum(keep)
+        blank = (jnp.zeros(width, int), jnp.zeros(width, int), jnp.ones(width), jnp.ones(width))
+        c, i, ea_, eb_ = compact(keep, (ch_c, ch_i, ch_a, ch_b), width, 0, blank)
+        return dict(
+            lv=lv + 1,
+            n_act=jnp.minimum(n_act, width),
+            c=c,
+            i=i,
+            ea=ea_,
+            eb=eb_,
+            out_c=out_c,
+            out_lo=out_lo,
+            out_hi=out_hi,
+            out_ea=out_ea,
+            out_eb=out_eb,
+            n_out=n_out,
+            overflow=s["overflow"] | (n_act > width) | (n_out > width),
+        )
+
+    def body(s):
+        first = s["lv"] < 0
+        mid = node(s["c"], 2 * s["i"] + 1, jnp.full(width, s["lv"] + 1))
+        em = evaluate(
+            jnp.where(first, q0_c, padq(s["c"], 0)),
+            jnp.where(first, q0_t, padq(mid, a[0])),
+            jnp.where(first, 2 * n, s["n_act"]),
+        )
+        return jax.lax.cond(first, start, split_pass, s, em)
+
+    s = jax.lax.while_loop(lambda s: (s["n_act"] > 0) & ~s["overflow"], body, init)
+    out = tuple(s[k] for k in ("out_c", "out_lo", "out_hi", "out_ea", "out_eb"))
+    return out, s["n_out"], s["overflow"]
 
 
 @stage("occultation.refine")
-def _refine(observer, eph, stars, lo, hi, used, ξ, g):
-    """Bisection on every bracket; dE/dt, kind, grazing and mask, sorted by time."""
+@_prechecked
+def _refine(observer, eph, stars, lo, hi, e_lo, e_hi, used, ξ, g):
+    """Bisection on every bracket; dE/dt, kind, grazing and mask, sorted by time.
 
-    def solve(st, a, b):
-        return solve_bracket(packed_event_function, (observer, eph, st, ξ), a, b)
+    The used slots come first; they are solved `_CHUNK` at a time, so the work follows the
+    number of brackets, not the capacity (the last chunk may overlap the one before it: the
+    start of a dynamic slice is clamped, and the overlap is solved again to the same values).
+    """
+    cap = lo.shape[0]
+    size = min(_CHUNK, cap)
 
-    t, dEdt, conv = jax.vmap(solve)(stars, lo, hi)
-    e_lo = jax.vmap(lambda st, a: packed_event_function(a, (observer, eph, st, ξ)))(stars, lo)
+    def solve(st, a, b, ea, eb):
+        args = (observer, eph, st, ξ)
+        return solve_bracket(
+            packed_event_function, args, a, b, ends=(ea, eb), slope_in_loop=True
+        )
+
+    def chunk(k, out):
+        at = k * size
+        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, at, size)
+        res = jax.vmap(solve)(
+            jax.tree_util.tree_map(sl, stars), sl(lo), sl(hi), sl(e_lo), sl(e_hi)
+        )
+        return tuple(jax.lax.dynamic_update_slice_in_dim(o, r, at, 0) for o, r in zip(out, res))
+
+    n_chunks = (jnp.sum(used) + size - 1) // size
+    blank = (lo, jnp.zeros(cap), jnp.zeros(cap, bool), e_lo)
+    t, dEdt, conv, _ = jax.lax.fori_loop(0, n_chunks, chunk, blank)
     kind = jnp.where(e_lo > 0.0, INGRESS, EGRESS)
     grazing = (jnp.abs(dEdt) < g) & used
     mask = used & conv & ~grazing
@@ -224,6 +411,27 @@ def _refine(observer, eph, stars, lo, hi, used, ξ, g):
         grazing=grazing[order],
         mask=mask[order],
     ), order
+
+
+def _compile_ahead(observer, eph, cap: int, t0: float, ξ, g) -> threading.Thread:
+    """Start a thread that compiles `_refine` for `cap` slots (by a call on as many empty
+    slots, which solves nothing). XLA compiles without holding Python's lock, so this runs
+    beside the speed scan, the screen and the subdivision; `find_events` joins it before its
+    own call, which then finds the program compiled. A failure here only means the main
+    thread compiles it itself."""
+    z = np.zeros(cap)
+    args = (observer, eph, Star(z, z, z, z, z), z + t0, z + t0 + 1.0, z + 1.0, z + 1.0,
+            np.zeros(cap, bool), ξ, g)  # fmt: skip
+
+    def run():
+        try:
+            jax.block_until_ready(_refine(*args))
+        except Exception:  # noqa: BLE001 - the main thread's own call reports any real error
+            pass
+
+    th = threading.Thread(target=run, name="lumiojax-compile-refine", daemon=True)
+    th.start()
+    return th
 
 
 def _as_epoch(x, name: str) -> float:
@@ -274,7 +482,7 @@ def find_events(
     coarse_step: float | None = None,
     capacity: int | None = None,
     graze_threshold: float = GRAZE_THRESHOLD,
-    batch_size: int = 128,
+    batch_size: int = 2048,
 ) -> Events:
     r"""All lunar occultations (ingress and egress) of a catalogue's stars over ``[t0, t1]``.
 
@@ -287,23 +495,32 @@ def find_events(
        interval (twice the ½‖d̈‖Δt a Taylor bound needs) + `_LIPSCHITZ_MARGIN` (1e-3 km/s, which
        covers the $\hat u$ term, < 1e-6 km/s, many times). Valid while the coarse step is short
        against the time scale of the relative acceleration (hours near EML2, a day for a site).
-    2. **Coarse screen, all stars** (vmapped over the time grid, `lax.map` over star batches of
-       `batch_size`: memory O(batch × grid)). On interval $k$ of length $H_k$,
-       $\min E \ge (E_k + E_{k+1} - L_k H_k)/2$; only intervals where this lower bound is ≤ 0
-       can hold an event: a provably conservative pre-filter. Default $H = \xi/L$, with $L$
-       the bound over the whole arc from a 30-min scan (slack ≤ ξ/2).
-    3. **Fine sampling** of the flagged (star, interval) pairs with a local step
-       $h_k \le \xi g/L_k^2$ ($g$ = `graze_threshold`; or `step`), and brackets at sign
-       changes. With a locally straight relative track at transverse speed $w \le L_k$, a chord
-       of duration $D$ has $|\dot E| = w^2 D/(2\xi)$ at both ends. A chord that falls between
-       two samples has $D < h_k$, hence $|\dot E| < L_k^2 h_k/(2\xi) \le g/2$: **only grazing
-       events can be missed** (a factor 2 of safety against track curvature over ≤ 1 min).
-       Two events closer than one step exist only on such chords. The step is rounded down to
-       a power-of-two split of the coarse interval, so few static shapes are compiled. Near EML2
-       ($L ≈ 0.2$–1.3 km/s) $h$ is 1–60 s; from the ground ($L ≈ 1.6$ km/s) about 0.7 s. The
-       star-independent geometry is computed once per flagged interval, then E per star.
-    4. **Refinement** of every bracket by `optimistix.Bisection` to 2e-7 s (< 1 µs), dE/dt at the
-       root, ingress/egress from the sign, grazing flags, sorting by time.
+    2. **Screen, all stars.** E of every star at every coarse epoch, as matrix products of the
+       stars' `direction_terms` with the epochs' geometry (the same direction model: linear
+       in τ and in the observer's position), in star batches of `batch_size`. On interval $k$
+       of length $H_k$, $(E_k + E_{k+1} - L_k H_k)/2 \le E \le (E_k + E_{k+1} + L_k H_k)/2$;
+       only intervals whose ends change sign, or where neither bound excludes a root, can hold
+       an event: a provably conservative pre-filter (it also drops intervals during which the
+       star stays hidden). Default $H = 4\xi/L$ (at most 6 h), $L$ the bound over the whole
+       arc from a 30-min scan.
+    3. **Subdivision** of the flagged (star, interval) pairs, in one compiled loop. The fine
+       grid of interval $k$ has $m_k$ (a power of two) steps of $h_k \le \xi g/L_k^2$ ($g$ =
+       `graze_threshold`; or `step`). Each pass halves every kept sub-interval and keeps the
+       halves that may hold a root by the bounds of step 2 (with their own width), down to
+       the fine step: the brackets are exactly the sign changes the whole fine grid would
+       give (`tests/test_occultation.py` checks this against dense sampling), while E is
+       evaluated only near $E = 0$. With a locally straight relative track at transverse
+       speed $w \le L_k$, a chord of duration $D$ has $|\dot E| = w^2 D/(2\xi)$ at both ends.
+       A chord that falls between two fine epochs has $D < h_k$, hence
+       $|\dot E| < L_k^2 h_k/(2\xi) \le g/2$: **only grazing events can be missed** (a factor 2
+       of safety against track curvature over ≤ 1 min). Near EML2 ($L ≈ 0.2$–1.3 km/s) $h$ is
+       1–60 s; from the ground ($L ≈ 1.6$ km/s) about 0.7 s. The work list has
+       `WIDTH_FACTOR` × the candidates' slots; a longer list (never seen here) is retried
+       with 4× more.
+    4. **Refinement** of every bracket by `optimistix.Bisection` to 2e-7 s (< 1 µs), from the
+       end values of step 3; dE/dt from the bisection's last evaluation (within 2e-7 s of the
+       root), ingress/egress from the sign, grazing flags, sorting by time. Only the used
+       slots are solved.
 
     Brackets at the start of the arc: a star already hidden at `t0` gives only its egress.
 
@@ -321,7 +538,8 @@ def find_events(
       512 (so that arcs with different counts share one compiled refinement). When
       more events are found than slots, `overflow` is set and a `UserWarning` says so.
     - `graze_threshold`: [km/s].
-    - `batch_size`: stars (and candidates) per vectorised batch; memory knob.
+    - `batch_size`: stars per batch of the screen's matrix products (memory: about
+      10 × batch × coarse epochs × 8 bytes).
 
     **Returns:**
 
@@ -345,13 +563,20 @@ def find_events(
     if len(catalog) < 1:
         raise ValueError("the catalogue holds no star")
     _check_span(observer, ephemeris, t0, t1)
+    ξ_arr, g_arr = np.float64(ξ), np.float64(g)
+    # The refinement's shape is known now when the default capacity will do (≤ 512 events):
+    # compile it in a second thread while the first three stages run (a first call's
+    # compilation, not later calls': see `_compile_ahead`).
+    ahead = None
+    if capacity is None and trace_counts()["occultation.refine"] == 0:
+        ahead = _compile_ahead(observer, ephemeris, MIN_CAPACITY, t0, ξ_arr, g_arr)
 
     # 1. Global Lipschitz bound of E from a scan of the relative velocity: sets the coarse grid.
     # The scan and the coarse grid are padded (MIN_SCAN, MIN_COARSE) by repeating t1: a
     # repeated epoch adds nothing to a maximum, and its zero-width intervals are cut off again.
     n_scan = max(8, math.ceil((t1 - t0) / 1800.0))
     ts_scan = pad_pow2(np.linspace(t0, t1, n_scan + 1), MIN_SCAN, t1)
-    vmax, dv = _speed_scan(observer, ephemeris, jnp.asarray(ts_scan))
+    vmax, dv = _speed_scan(observer, ephemeris, ts_scan)
     L_glob = 1.1 * (float(vmax) + float(dv)) + _LIPSCHITZ_MARGIN
     if step is not None and not (math.isfinite(float(step)) and float(step) > 0.0):
         raise ValueError(f"step must be a positive number of seconds, got {step}")
@@ -359,85 +584,82 @@ def find_events(
         math.isfinite(float(coarse_step)) and float(coarse_step) > 0.0
     ):
         raise ValueError(f"coarse_step must be a positive number of seconds, got {coarse_step}")
-    H = float(coarse_step) if coarse_step is not None else min(6 * 3600.0, ξ / L_glob)
+    H = float(coarse_step) if coarse_step is not None else min(6 * 3600.0, _SLACK * ξ / L_glob)
     nc = max(1, math.ceil((t1 - t0) / H - 1e-9))
     tc_np = np.minimum(t0 + H * np.arange(nc + 1), t1)
     tc_np[-1] = t1
-    tc = jnp.asarray(pad_pow2(tc_np, MIN_COARSE, t1))
+    tc = pad_pow2(tc_np, MIN_COARSE, t1)
 
     # 2. Coarse screen of every star (local Lipschitz bounds per interval).
     stars = catalog_stars(catalog)
-    flags, L_k = _coarse_flags(
-        observer, ephemeris, stars, tc, jnp.asarray(ξ), batch_size=batch_size
-    )
+    flags, L_k = _screen(observer, ephemeris, stars, tc, ξ_arr, batch_size=batch_size)
     si, ki = np.nonzero(np.asarray(flags)[:, :nc])
     n_cand = int(si.size)
 
-    # 3. Fine sampling. The step of interval k is h_k = ξ g / L_k² (or `step`); intervals are
-    # grouped by the power of two of their sample count, so each group is one static shape.
-    # The star-independent geometry is computed once per flagged interval.
+    # 3. The fine grid of interval k has 2^level_k steps of at most h_k = ξ g / L_k² (or
+    # `step`); its sign changes are found by subdivision (`_subdivide`), which evaluates E only
+    # on the sub-intervals whose Lipschitz bound does not exclude a root.
     widths = np.diff(tc_np)
     L_k = np.asarray(L_k)[:nc]
     h_k = np.full(nc, float(step)) if step is not None else np.clip(ξ * g / L_k**2, 1e-2, 60.0)
     m_k = np.array([next_pow2(int(math.ceil(w / hh - 1e-9)), 1) for w, hh in zip(widths, h_k)])
     m_k = np.minimum(m_k, MAX_FINE_PER_INTERVAL)
-    # The fine epochs of all flagged intervals as one flat, padded list (the geometry is
-    # star-independent and computed once there); then E of each candidate on its interval's rows.
     if n_cand:
-        ku, uc = np.unique(ki, return_inverse=True)
-        mu = m_k[ku]
-        off = np.r_[0, np.cumsum(mu + 1)]
-        ts_f = np.concatenate(
-            [tc_np[k] + widths[k] * (np.arange(mm + 1) / mm) for k, mm in zip(ku, mu)]
-        )
-        ts_fp = jnp.asarray(pad_pow2(ts_f, MIN_FINE_SAMPLES, ts_f[0]))
-        d_f, r_f = _flat_geometry(observer, ephemeris, ts_fp, batch_size=1024)
-        lo_l, hi_l, row_l = [], [], []
-        # One static shape per power-of-two sample count (few: the counts are powers of two).
-        for mb in np.unique(mu[uc]):
-            sel = np.flatnonzero(mu[uc] == mb)
-            # At least ~MIN_FINE_SAMPLES samples per group (and at most MAX_GROUP_ROW_FLOOR =
-            # 512 rows of padding).
-            floor = min(MAX_GROUP_ROW_FLOOR, max(1, MIN_FINE_SAMPLES // int(mb)))
-            selp = pad_pow2(sel, floor, sel[0])
-            idx = off[uc[selp]][:, None] + np.arange(mb + 1)[None, :]
-            stars_b = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[jnp.asarray(si[selp])], stars)
-            ch = np.asarray(
-                _candidate_changes(stars_b, ts_fp, d_f, r_f, jnp.asarray(idx), jnp.asarray(ξ),
-                                   batch_size=max(1, 65536 // int(mb)))
-            )[: sel.size]  # fmt: skip
-            ci, j = np.nonzero(ch)
-            lo_l.append(ts_f[idx[ci, j]])
-            hi_l.append(ts_f[idx[ci, j + 1]])
-            row_l.append(si[sel[ci]])
-        lo, hi, rows = (np.concatenate(x) for x in (lo_l, hi_l, row_l))
+        n_pad = next_pow2(n_cand, MIN_CANDIDATES)
+        pick = pad_index(n_cand, n_pad)
+        cs = Star(*(np.asarray(x)[si[pick]] for x in stars))
+        width = WIDTH_FACTOR * n_pad
+        while True:
+            out_b, n_b, over = _subdivide(
+                observer,
+                ephemeris,
+                cs,
+                tc_np[ki[pick]],
+                widths[ki[pick]],
+                L_k[ki[pick]],
+                np.log2(m_k[ki[pick]]).astype(int),
+                ξ_arr,
+                width=width,
+            )
+            if not bool(over):
+                break
+            width *= 4  # more sub-intervals near E = 0 than slots: again, with more (rare)
+        n_b = int(n_b)
+        c_b, lo, hi, e_lo, e_hi = (np.asarray(x)[:n_b] for x in out_b)
+        # Padded candidates repeat candidate 0: their brackets are duplicates, dropped here.
+        real = c_b < n_cand
+        lo, hi, e_lo, e_hi, rows = lo[real], hi[real], e_lo[real], e_hi[real], si[c_b[real]]
     else:
-        lo = hi = np.zeros(0)
+        lo = hi = e_lo = e_hi = np.zeros(0)
         rows = np.zeros(0, np.int64)
     count = int(lo.size)
     cap = next_pow2(count, MIN_CAPACITY) if capacity is None else int(capacity)
-    # Earliest brackets first, so an overflow drops the latest events.
+    # Earliest brackets first, so an overflow drops the latest events. Unused slots repeat the
+    # first bracket (or a dummy one without a sign change) and are not solved.
     first = np.argsort(lo, kind="stable")[:cap]
     n_used = first.size
-    padn = cap - n_used
-    fill_lo = lo[first[0]] if n_used else t0
-    fill_hi = hi[first[0]] if n_used else min(t0 + 1.0, t1)
-    lo_p = np.r_[lo[first], np.full(padn, fill_lo)]
-    hi_p = np.r_[hi[first], np.full(padn, fill_hi)]
-    rows_p = np.r_[rows[first], np.zeros(padn, np.int64)]
-    used = np.r_[np.ones(n_used, bool), np.zeros(padn, bool)]
+    fill = (
+        lambda a, dummy: np.r_[a[first], np.full(cap - n_used, a[first[0]] if n_used else dummy)]
+    )
+    lo_p, hi_p = fill(lo, t0), fill(hi, min(t0 + 1.0, t1))
+    e_lo_p, e_hi_p = fill(e_lo, 1.0), fill(e_hi, 1.0)
+    rows_p = fill(rows, 0).astype(np.int64)
+    used = np.arange(cap) < n_used
 
     # 4. Refinement.
-    stars_e = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[jnp.asarray(rows_p)], stars)
+    if ahead is not None:
+        ahead.join()
     out, order = _refine(
         observer,
         ephemeris,
-        stars_e,
-        jnp.asarray(lo_p),
-        jnp.asarray(hi_p),
-        jnp.asarray(used),
-        jnp.asarray(ξ),
-        jnp.asarray(g),
+        Star(*(np.asarray(x)[rows_p] for x in stars)),
+        lo_p,
+        hi_p,
+        e_lo_p,
+        e_hi_p,
+        used,
+        ξ_arr,
+        g_arr,
     )
     order = np.asarray(order)
     star_rows = np.where(used, rows_p, -1)[order]

@@ -16,7 +16,8 @@ Units follow `lumiojax.constants` in the model (km, s TDB past J2000, rad); the 
 the astrometrist's units: parallax in mas, proper motions in mas/yr, standard errors in mas or
 mas/yr, magnitudes in mag. Positions are ICRS (= ICRF axes) at epoch J1991.25.
 
-**Modules:** `astrometry` (`star_direction`, `direction_partials`, `aberration`, `T_HIPPARCOS`,
+**Modules:** `astrometry` (`star_direction`, `direction_terms` (its linear terms for a
+catalogue), `direction_partials`, `aberration`, `T_HIPPARCOS`,
 the `Star` of one star's parameters), `hipparcos` (the ``hip2.dat`` reader `load_catalog`, its
 row checks, `Catalog`, `Rejection`), `photometry` (Hp → V, `v_minus_hp`).
 """
@@ -29,6 +30,7 @@ from .astrometry import (
     aberration as aberration,
     catalog_stars as catalog_stars,
     direction_partials as direction_partials,
+    direction_terms as direction_terms,
     star_direction as star_direction,
     star_from_catalog as star_from_catalog,
 )
@@ -41,6 +43,7 @@ __all__ = [
     "load_catalog",
     "star_direction",
     "direction_partials",
+    "direction_terms",
     "aberration",
     "v_minus_hp",
     "T_HIPPARCOS",

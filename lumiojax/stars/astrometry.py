@@ -33,6 +33,7 @@ __all__ = [
     "catalog_stars",
     "star_direction",
     "direction_partials",
+    "direction_terms",
     "aberration",
     "T_HIPPARCOS",
     "MAS",
@@ -82,6 +83,38 @@ def _check_scalar(name: str, x) -> None:
             f"{name} must be a scalar (one star, one epoch), got shape {jnp.shape(x)}; "
             "use jax.vmap for many stars, or Catalog.directions"
         )
+
+
+def _normal_triad(ra, dec, *, axis: int):
+    """r₀, p₀, q₀ of `star_direction` (components along `axis`)."""
+    sa, ca = jnp.sin(ra), jnp.cos(ra)
+    sd, cd = jnp.sin(dec), jnp.cos(dec)
+    r0 = jnp.stack([cd * ca, cd * sa, sd], axis=axis)
+    p0 = jnp.stack([-sa, ca, jnp.zeros_like(sa)], axis=axis)
+    q0 = jnp.stack([-sd * ca, -sd * sa, cd], axis=axis)
+    return r0, p0, q0
+
+
+def direction_terms(stars: Star) -> tuple[Float[Array, "n 3"], Float[Array, "n 3"], Array]:
+    r"""The linear terms of `star_direction` for many stars at once: (r₀, m, c).
+
+    `star_direction` is the unit vector of $x(t) = r_0 + \tau(t)\,m - c\,b_O(t)$, with
+    $m = p_0 μ_{α*} + q_0 μ_δ$ [rad per Julian year], $c = ϖ/A$ [1/km] and τ the Julian years
+    since J1991.25 (`T_HIPPARCOS`, `JULIAN_YEAR`). Linear in τ and in the observer's position,
+    so the direction's projections on many epochs' vectors are matrix products: this is what
+    the occultation search's screen uses for a whole catalogue.
+
+    **Arguments:**
+
+    - `stars`: a `Star` of arrays of shape (n,) (`catalog_stars`).
+
+    **Returns:**
+
+    r₀ (n, 3), m (n, 3) [rad/yr], c (n,) [1/km].
+    """
+    r0, p0, q0 = _normal_triad(stars.ra, stars.dec, axis=-1)
+    m = MAS * (stars.pm_ra[..., None] * p0 + stars.pm_dec[..., None] * q0)
+    return r0, m, stars.plx * (MAS / AU)
 
 
 def star_direction(
@@ -135,11 +168,7 @@ def star_direction(
             f"r_obs must be one barycentric position of shape (3,) [km], got {jnp.shape(r_obs)}; "
             "use jax.vmap for many observer positions"
         )
-    sa, ca = jnp.sin(ra), jnp.cos(ra)
-    sd, cd = jnp.sin(dec), jnp.cos(dec)
-    r0 = jnp.stack([cd * ca, cd * sa, sd])
-    p0 = jnp.stack([-sa, ca, jnp.zeros_like(sa)])
-    q0 = jnp.stack([-sd * ca, -sd * sa, cd])
+    r0, p0, q0 = _normal_triad(ra, dec, axis=0)
     # The normal triad is fixed at T0: the motion is linear in Cartesian space, not along a
     # great circle, which is what makes the model rigorous over decades.
     tau = (t - T_HIPPARCOS) / JULIAN_YEAR  # Julian years since J1991.25

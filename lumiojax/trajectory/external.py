@@ -757,8 +757,8 @@ class FileTrajectory(eqx.Module):
         if t.ndim != 0:
             raise ValueError(f"state takes one epoch, got shape {t.shape}; use states() or vmap")
         lo, hi = self.span
-        t = checks.check(t, (t < lo - 1e-6) | (t > hi + 1e-6) | ~jnp.isfinite(t),
-                         self._span_message)
+        t = checks.error_if(t, (t < lo - 1e-6) | (t > hi + 1e-6) | ~jnp.isfinite(t),
+                            self._span_message)
         n = self.epochs.shape[0]
         i = jnp.clip(jnp.searchsorted(self.epochs, t, side="right") - 1, 0, n - 2)
         ta, tb = self.epochs[i], self.epochs[i + 1]

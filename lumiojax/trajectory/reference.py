@@ -226,7 +226,7 @@ class ReferenceTrajectory(eqx.Module):
         if t.ndim != 0:
             raise ValueError(f"state takes one epoch, got shape {t.shape}; use states() or vmap")
         lo, hi = self.epochs[0], self.epochs[-1]
-        t = checks.check(
+        t = checks.error_if(
             t,
             (t < lo - 1e-6) | (t > hi + 1e-6) | ~jnp.isfinite(t),
             "epoch outside the reference trajectory's span; generate one over a longer period",
