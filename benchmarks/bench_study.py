@@ -1,11 +1,11 @@
 """Benchmark: the paper's study end to end, its stages, against one propagation measured here.
 
-Run:  python benchmarks/bench_study.py [--full] [--cycles N ...] [--out DIR]
+Run:  python benchmarks/bench_study.py [--full] [--cycles N ...] [--out DIR] [--cache DIR]
 
 Runs `lumiojax.study.run_study` (the quick setting by default: all 22 cycles planned, three
 analysed; ``--full``: all analysed) on the packaged reference and prints the wall time of each
 stage — reference (load), plans (propagation, tracking schedule, occultation search, camera
-rules), Jacobians (two jacfwd passes), filter (covariance analysis of both scenarios), sweeps
+rules), Jacobians (one jacfwd program), filter (covariance analysis of both scenarios), sweeps
 (Tables 4 and 5 for four modelling options), the rest (figures, files) — with JAX compilation
 inside the first cycle of each stage. The baseline, measured in the same run once everything is
 compiled: one propagation of a science cycle in the full force model (20×20 Earth and Moon,
@@ -34,10 +34,21 @@ def main(argv=None):
     ap.add_argument("--full", action="store_true", help="analyse all 22 science cycles")
     ap.add_argument("--cycles", type=int, nargs="+", help="analyse these cycles")
     ap.add_argument("--out", default=None, help="study output folder (default: a temp dir)")
+    ap.add_argument("--cache", default=None, metavar="DIR",
+                    help="JAX's persistent compilation cache in DIR (lumiojax.compilation_cache; "
+                    "an empty DIR measures a cold start, a second run a warm one); default off")
     args = ap.parse_args(argv)
+    if args.cache is not None:
+        from lumiojax import compilation_cache
+
+        folder = Path(args.cache)
+        n_before = len(list(folder.glob("*"))) if folder.is_dir() else 0
+        compilation_cache.enable(folder)
+        print(f"compilation cache {folder}: {n_before} entries before this run")
 
     from lumiojax.dynamics import Dynamics
-    from lumiojax.study import StudyConfig, prepare_study, propagate_arc, run_study
+    from lumiojax.study import StudyConfig, prepare_study, run_study
+    from lumiojax.study.plan import propagate_arc
 
     out = args.out or tempfile.mkdtemp(prefix="lumiojax_bench_study_")
     tic = time.perf_counter()
@@ -70,7 +81,7 @@ def main(argv=None):
         ("plans: tracking schedule", t["plan_schedule_s"]),
         ("plans: occultation search", t["plan_events_s"]),
         ("plans: camera rules", t["plan_visibility_s"]),
-        ("Jacobians (2 jacfwd passes)", float(np.sum(pc["jacobians_s"]))),
+        ("Jacobians (one jacfwd program)", float(np.sum(pc["jacobians_s"]))),
         ("filter (covariance, 2 scenarios)", float(np.sum(pc["covariance_s"]))),
         ("sweeps (Tables 4/5 x 4 options)", float(np.sum(pc["sweeps_s"]))),
     ]
@@ -92,6 +103,11 @@ def main(argv=None):
     rec = {"device": s["device"], "setting": s["setting"], "cycles": s["cycles_analysed"],
            "total_s": t["total_s"], "baseline_propagation_s": prop,
            "stages_s": dict(stages), "per_cycle": pc}
+    if args.cache is not None:
+        rec["cache"] = {"dir": str(folder), "entries_before": n_before,
+                        "entries_after": len(list(folder.glob("*")))}
+        print(f"compilation cache: {n_before} entries before, {rec['cache']['entries_after']} "
+              "after")
     Path(out, "bench_study.json").write_text(json.dumps(rec, indent=2))
     print(f"written {Path(out, 'bench_study.json')}")
 

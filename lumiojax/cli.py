@@ -276,6 +276,10 @@ def _study(args) -> int:
     return 0
 
 
+_NO_CACHE_HELP = ("do not read or write JAX's persistent compilation cache (by default in the "
+                  "user cache folder, or $LUMIOJAX_CACHE_DIR; see lumiojax.compilation_cache)")
+
+
 def main(argv=None) -> int:
     """Entry point of the ``lumiojax`` command."""
     from .lumio import BASELINE  # the paper's numbers (standard library only: a light import)
@@ -292,6 +296,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("summary", help="print the ephemeris, frames and halo summary of the "
                        "LUMIO period (and write summary.json)")
     p.add_argument("--out", default="results/summary", help="output folder (default: %(default)s)")
+    p.add_argument("--no-cache", dest="cache", action="store_false", help=_NO_CACHE_HELP)
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="hide progress bars")
     p.set_defaults(func=_summary)
@@ -371,6 +376,7 @@ def main(argv=None) -> int:
                    help="state table: centre of the states (default %(default)s)")
     t.add_argument("--columns", type=int, nargs=7, metavar="I",
                    help="state table: column indices (from 0) of epoch, x, y, z, vx, vy, vz")
+    q.add_argument("--no-cache", dest="cache", action="store_false", help=_NO_CACHE_HELP)
     q.add_argument("--no-progress", dest="progress", action="store_false",
                    help="hide progress bars")
     q.set_defaults(func=_study)
@@ -380,6 +386,16 @@ def main(argv=None) -> int:
         return 2
     start = _time.perf_counter()
     try:
+        if args.cache:
+            from . import compilation_cache
+
+            try:
+                folder = compilation_cache.enable()
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+            if folder is not None:
+                print(f"compilation cache: {folder} (--no-cache or {compilation_cache.ENV_OFF}=1 "
+                      "turns it off)")
         rc = args.func(args)
     except UsageError as e:
         parser.exit(2, f"{parser.prog} {args.command}: error: {e}\n")

@@ -26,9 +26,15 @@ arguments* wherever that lets one compiled program serve several tests:
 """
 
 import dataclasses
+import os
 import sys
 import warnings
 from pathlib import Path
+
+# The command-line runs below would turn JAX's persistent compilation cache on in the user's
+# cache folder for the whole test process; tests/test_compilation_cache.py turns it on where
+# it wants it (in fresh processes, in a temporary folder).
+os.environ["LUMIOJAX_NO_CACHE"] = "1"
 
 import numpy as np
 import pytest

@@ -42,7 +42,7 @@ def test_doppler_sigma_options():
 
 @pytest.mark.slow
 def test_summary_writes_json(tmp_path, capsys):
-    assert main(["summary", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert main(["summary", "--out", str(tmp_path), "--no-progress", "--no-cache"]) == 0
     out = json.loads((tmp_path / "summary.json").read_text())
     # Independent facts: the Earth–Moon distance over 18 months spans perigee/apogee extremes
     # (~356,400–406,700 km), and the IERS predictions end before the LUMIO period does.

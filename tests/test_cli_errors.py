@@ -100,3 +100,19 @@ def test_ctrl_c_leaves_a_marked_incomplete_result_set(capsys, tmp_path, monkeypa
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is False and "Ctrl-C" in summary["reason"]
     assert summary["files"] == ["cycles.csv"]
+
+
+def test_unusable_cache_folder_is_a_usage_error(capsys, monkeypatch, tmp_path):
+    # The cache is turned on before any work; a folder that cannot be made is refused at once,
+    # and --no-cache (or LUMIOJAX_NO_CACHE) is the way out the message names.
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.delenv("LUMIOJAX_NO_CACHE")
+    monkeypatch.setenv("LUMIOJAX_CACHE_DIR", str(blocker / "cache"))
+    with pytest.raises(SystemExit) as e:
+        main(["summary", "--out", str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "Traceback" not in err
+    assert "cannot use" in err and "as the compilation cache" in err and "--no-cache" in err
+    assert not (tmp_path / "out").exists()
+
