@@ -249,11 +249,11 @@ def _subdivide(observer, eph, stars, a, w, L, level, ξ, *, width):
     """Brackets of every sign change of E on the dyadic fine grids of the candidate intervals.
 
     Candidate c is the coarse interval [a_c, a_c + w_c] of star c, whose fine grid has
-    2^level_c steps. Each pass halves every active sub-interval and keeps a half only where E
-    changes sign across it or its Lipschitz lower bound (E_a + E_b − L_c w)/2 is ≤ 0: exactly
-    the sign changes of the full fine grid, at the cost of the sub-intervals near E = 0.
-    `width` slots of work; returns (c, lo, hi) of up to `width` brackets, their count, and
-    whether the work list overflowed.
+    2^level_c steps. Each pass halves every active sub-interval and keeps a half only where it
+    may hold a root (`_may_hold_root`: a sign change, or neither Lipschitz bound excludes one):
+    exactly the sign changes of the full fine grid, at the cost of the sub-intervals near E = 0.
+    `width` slots of work. Returns ((c, lo, hi, E(lo), E(hi)) of up to `width` brackets,
+    their count, whether the work list overflowed).
     """
 
     def node(c, i, lv):
