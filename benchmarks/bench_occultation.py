@@ -28,34 +28,28 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_propagation import GM_E, GM_M, GM_S, heyoka_ems, load
 
 import lumiojax  # noqa: F401
-from lumiojax import constants, occultation as occ
-from lumiojax.constants import C_LIGHT, R_MOON
+from lumiojax import occultation as occ
+from lumiojax.constants import AU, C_LIGHT, R_MOON
 from lumiojax.dynamics import Dynamics
 from lumiojax.ephemeris import Ephemeris, default_kernel_path
 from lumiojax.lumio import BASELINE
 from lumiojax.propagation import propagate
-from lumiojax.stars import T_HIPPARCOS, load_catalog
+from lumiojax.stars import JULIAN_YEAR, MAS, T_HIPPARCOS, load_catalog
 from lumiojax.time import tdb
 
-AU = constants.AU
-MAS = math.pi / 180.0 / 3600.0 / 1000.0
 #: Issue 18's corrected halo state at 2028-01-01T00:00:00 TDB (geocentric ICRF, km, km/s).
 Y0 = (3.8391928704431816e05, -2.7889020060989133e05, -4.1112157010285235e04,
       5.2210675789507710e-01, 6.7664827888502499e-01, 3.8703660672349277e-01)  # fmt: skip
 GRID_S = 60.0
-
-
-def load() -> str:
-    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 # -- numpy + brentq ---------------------------------------------------------------------------
@@ -96,7 +90,7 @@ def star_e(cat, j, t, d, r_obs, full_model: bool = True):
         p0 = np.array([-math.sin(ra), math.cos(ra), 0.0])
         q0 = np.array([-math.sin(dec) * math.cos(ra), -math.sin(dec) * math.sin(ra),
                        math.cos(dec)])  # fmt: skip
-        tau = (t - T_HIPPARCOS) / (365.25 * 86400.0)
+        tau = (t - T_HIPPARCOS) / JULIAN_YEAR
         x = r0 + (tau[:, None] * MAS) * (pmra * p0 + pmde * q0) - (plx * MAS / AU) * r_obs
         u = x / np.linalg.norm(x, axis=1, keepdims=True)
     else:
@@ -141,8 +135,6 @@ def numpy_search(geo, cat, t0, t1, step, full_model=True):
 def heyoka_search(hy, cat, y0, moon0, sun0):
     """A compiled heyoka integrator of `bench_propagation.heyoka_ems` with one event per star;
     returns (run, compile seconds)."""
-    from bench_propagation import GM_E, GM_M, GM_S, heyoka_ems
-
     sys, (sc, mo, _) = heyoka_ems(hy)
     r, rm = sc[:3], mo[:3]
     ra, dec = np.asarray(cat.ra), np.asarray(cat.dec)
@@ -180,13 +172,13 @@ def heyoka_search(hy, cat, y0, moon0, sun0):
     return run, compile_s
 
 
-def common(ours_j, ours_t, other, t_ref=0.0):
+def common(ours_j, ours_t, other):
     """|Δt| [s] of each event of `other` (j, t) against ours of the same star (nearest)."""
     out = []
     for j, t in other:
         same = ours_t[ours_j == j]
         if same.size:
-            out.append(float(np.min(np.abs(same - (t + t_ref)))))
+            out.append(float(np.min(np.abs(same - t))))
     return np.array(out)
 
 

@@ -269,13 +269,16 @@ def _subdivide(observer, eph, stars, a, w, L, level, ξ, *, width):
     e_of = jax.vmap(e_at)
     c0 = jnp.arange(n)
     zero = jnp.zeros(n, int)
-    pad = lambda x, fill: jnp.concatenate([x, jnp.full(width - x.shape[0], fill, x.dtype)])
+    nq = max(width, 2 * n)  # slots of an evaluation pass
+
+    def pad(x, fill, size=width):
+        return jnp.concatenate([x, jnp.full(size - x.shape[0], fill, x.dtype)])
+
     # Pass 0 evaluates E at both ends of every candidate interval, through the same chunked
     # evaluation as the midpoints of the later passes (one copy of E in the program).
     c2 = jnp.concatenate([c0, c0])
-    nq = max(width, 2 * n)  # slots of an evaluation pass
-    padq = lambda x, fill: jnp.concatenate([x, jnp.full(nq - x.shape[0], fill, x.dtype)])
-    q0_c, q0_t = padq(c2, 0), padq(node(c2, jnp.concatenate([zero, zero + 1]), 0 * c2), a[0])
+    q0_c = pad(c2, 0, nq)
+    q0_t = pad(node(c2, jnp.concatenate([zero, zero + 1]), 0 * c2), a[0], nq)
     init = dict(
         lv=jnp.asarray(-1),
         n_act=jnp.asarray(n),
@@ -357,8 +360,8 @@ def _subdivide(observer, eph, stars, a, w, L, level, ξ, *, width):
         first = s["lv"] < 0
         mid = node(s["c"], 2 * s["i"] + 1, jnp.full(width, s["lv"] + 1))
         em = evaluate(
-            jnp.where(first, q0_c, padq(s["c"], 0)),
-            jnp.where(first, q0_t, padq(mid, a[0])),
+            jnp.where(first, q0_c, pad(s["c"], 0, nq)),
+            jnp.where(first, q0_t, pad(mid, a[0], nq)),
             jnp.where(first, 2 * n, s["n_act"]),
         )
         return jax.lax.cond(first, start, split_pass, s, em)
