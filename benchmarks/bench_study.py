@@ -5,7 +5,8 @@ Run:  python benchmarks/bench_study.py [--full] [--cycles N ...] [--out DIR] [--
 Runs `lumiojax.study.run_study` (the quick setting by default: all 22 cycles planned, three
 analysed; ``--full``: all analysed) on the packaged reference and prints the wall time of each
 stage — reference (load), plans (propagation, tracking schedule, occultation search, camera
-rules), Jacobians (one jacfwd program), filter (covariance analysis of both scenarios), sweeps
+rules), Jacobians (three jacfwd programs, compiled in a thread beside the plans), filter
+(covariance analysis of both scenarios), consider budget and media variants, localisation, sweeps
 (Tables 4 and 5 for four modelling options), the rest (figures, files) — with JAX compilation
 inside the first cycle of each stage. The baseline, measured in the same run once everything is
 compiled: one propagation of a science cycle in the full force model (20×20 Earth and Moon,
@@ -81,8 +82,10 @@ def main(argv=None):
         ("plans: tracking schedule", t["plan_schedule_s"]),
         ("plans: occultation search", t["plan_events_s"]),
         ("plans: camera rules", t["plan_visibility_s"]),
-        ("Jacobians (one jacfwd program)", float(np.sum(pc["jacobians_s"]))),
+        ("Jacobians (compiled beside the plans)", float(np.sum(pc["jacobians_s"]))),
         ("filter (covariance, 2 scenarios)", float(np.sum(pc["covariance_s"]))),
+        ("consider budget, media variants", float(np.sum(pc["budget_and_media_s"]))),
+        ("localisation (stage and maps)", t["localisation_s"]),
         ("sweeps (Tables 4/5 x 4 options)", float(np.sum(pc["sweeps_s"]))),
     ]
     rest = t["total_s"] - sum(v for _, v in stages)
@@ -100,6 +103,10 @@ def main(argv=None):
         print(f"Jacobians: first cycle {j[0]:.1f} s (with compile), later cycles {later:.1f} s "
               f"each = {later / prop:.0f} propagations; compile share "
               f"{(j[0] - later) / sum(j):.0%} of the stage")
+    # Issue 18's targets for a cold start (no compilation cache) on an idle 2-core host.
+    print(f"time to first result: study {wall:.1f} s with imports (target < 60 s quick, cold); "
+          f"first cycle's Jacobians {j[0]:.1f} s (target < 20 s cold); plans + Jacobians "
+          f"{t['plans_s'] + float(np.sum(j)):.1f} s (the programs compile during the plans)")
     rec = {"device": s["device"], "setting": s["setting"], "cycles": s["cycles_analysed"],
            "total_s": t["total_s"], "baseline_propagation_s": prop,
            "stages_s": dict(stages), "per_cycle": pc}

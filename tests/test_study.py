@@ -117,7 +117,8 @@ def test_padding_changes_nothing_and_arcs_share_one_compilation(study_arc_unpadd
     J2 = jacobians_fn(plan_2, pad)
     assert J2.H.shape[0] == Jp.H.shape[0]  # same padded rows (columns: its own stars)
     after = trace_counts()
-    stages = ("study.propagate_arc", "study.visibility", "study.arc_jacobian")
+    stages = ("study.propagate_arc", "study.visibility", "study.arc_solution",
+              "study.tracking_rows", "study.event_rows")
     print(f"\ntraces before/after the second arc: "
           f"{ {k: (before[k], after[k]) for k in stages} }")
     assert all(after[k] == before[k] for k in stages), (before, after)
@@ -315,7 +316,9 @@ def test_study_programs_hold_no_host_callback(study_arc, arc_tools, monkeypatch)
 
         monkeypatch.setattr(module, attr, spy)
 
-    capture("jacobian", sj, "_arc_jacobian")
+    capture("solution", sj, "_arc_solution")
+    capture("tracking_rows", sj, "_tracking_rows")
+    capture("event_rows", sj, "_event_rows")
     capture("analysis", mapping, "_analysis")
     capture("propagation", sp, "_propagate_arc")
     _, jacobians = arc_tools
@@ -328,7 +331,60 @@ def test_study_programs_hold_no_host_callback(study_arc, arc_tools, monkeypatch)
     model = arc_sensitivity(J, cfg)
     counts = {name: _callbacks(fn.lower(*args)) for name, (fn, args) in captured.items()}
     counts["sweep"] = _callbacks(sensitivity._sweep.lower(model, jnp.ones(2), jnp.ones(2)))
-    assert counts == {"jacobian": 0, "analysis": 0, "propagation": 0, "sweep": 0}
+    assert counts == {"solution": 0, "tracking_rows": 0, "event_rows": 0, "analysis": 0,
+                      "propagation": 0, "sweep": 0}
+
+
+@pytest.mark.slow
+def test_compile_ahead_serves_arc_jacobians(study_arc, arc_tools, eph, earth_orientation,
+                                            catalog):
+    # compile_ahead, started before any plan, compiles the programs arc_jacobians then calls:
+    # with a mapping grid of another length (so the solution program is new), it traces the
+    # solution program once and the row programs not at all (the session's arc compiled them
+    # with the same shapes), and arc_jacobians traces nothing after it.
+    from lumiojax.study import ArcPadding
+    from lumiojax.study.jacobians import compile_ahead
+
+    plan, J = study_arc
+    _, jacobians = arc_tools
+    pad = ArcPadding.for_plans([plan], QUICK)
+    wider = dataclasses.replace(pad, n_grid=pad.n_grid + 3)
+    stages = ("study.arc_solution", "study.tracking_rows", "study.event_rows")
+    before = trace_counts()
+    compile_ahead(plan.t0, plan.t1, plan.y0, eph=eph, eo=earth_orientation, catalog=catalog,
+                  n_batches=plan.dynamics.stochastic_edges.size - 1, n_grid=wider.n_grid,
+                  config=QUICK).join()
+    ahead = trace_counts()
+    J2 = jacobians(plan, wider)
+    after = trace_counts()
+    assert [ahead[k] - before[k] for k in stages] == [1, 0, 0], (before, ahead)
+    assert all(after[k] == ahead[k] for k in stages), (ahead, after)
+    np.testing.assert_array_equal(J2.H, J.H)
+    np.testing.assert_array_equal(J2.phi, J.phi)
+
+
+@pytest.mark.slow
+def test_rows_in_several_calls_equal_one(study_arc, arc_tools, monkeypatch):
+    # The radiometric rows go TRACKING_CHUNK pairs per call and the events EVENT_CHUNK: in calls
+    # of 100 pairs and 2 events (several, the last one padded, range and Doppler counts apart)
+    # the Jacobian is the one of fewer, larger calls.
+    import lumiojax.study.jacobians as sj
+
+    plan, J = study_arc
+    n_range, n_doppler, n_ev = (int(np.sum((J.kind == k) & J.mask)) for k in (0, 1, OCCULTATION))
+    print(f"\n{n_range} range, {n_doppler} Doppler rows, {n_ev} events")
+    assert max(n_range, n_doppler) > 2 * 100 and n_ev > 2 * 2 and n_ev % 2, (n_range, n_ev)
+    assert max(n_range, n_doppler) <= sj.TRACKING_CHUNK
+    monkeypatch.setattr(sj, "TRACKING_CHUNK", 100)
+    monkeypatch.setattr(sj, "EVENT_CHUNK", 2)
+    _, jacobians = arc_tools
+    J2 = jacobians(plan)
+    np.testing.assert_array_equal(J2.mask, J.mask)
+    real = J.mask
+    scale = np.maximum(np.abs(J.H[real]).max(axis=0), 1e-300)
+    rel = np.abs(J2.H[real] - J.H[real]) / scale
+    print(f"largest difference / column scale: {rel.max():.2e}")
+    assert rel.max() <= 1e-13
 
 
 def test_arc_jacobians_checks_the_event_brackets_on_the_host(study_arc, arc_tools):

@@ -5,10 +5,11 @@
 2. `plan` — `plan_arc`: on the reference, fixed: the propagated arc, the radiometric schedule
    (`stations.build_schedule`), the occultation events of the V < 6 stars
    (`occultation.find_events`) and the camera rules (`visibility.event_visibility`).
-3. `jacobians` — `arc_jacobians`: autodiff only, one `jax.jacfwd` in one compiled program
-   (dynamical parameters through one solve of the variational equations; measurement
-   parameters on the same reference; event times by the implicit function theorem), padded to
-   a shared `ArcPadding`.
+3. `jacobians` — `arc_jacobians`: autodiff only, `jax.jacfwd` in three compiled programs
+   (one solve of the variational equations for the dynamical parameters; range and Doppler
+   rows with the radiometric parameters on the same reference; event times by the implicit
+   function theorem), in calls of fixed size so that `compile_ahead` compiles them while the
+   plans are made, the rows then padded to a shared `ArcPadding`.
    An `ArcJacobians` holds no sigma.
 4. `covariance` — `analyse_arc`, `budget_arc`, `arc_sensitivity`: the configuration's
    parameter set and noise meet the Jacobians (`estimation.covariance_analysis`,

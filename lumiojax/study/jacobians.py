@@ -1,20 +1,25 @@
 """Stage 2 of the study: one arc's Jacobians, by autodiff only, free of every sigma.
 
 The stacked observables — two-way range and Doppler rows, then occultation times — as a
-function of every parameter, differentiated with one `jax.jacfwd` in one compiled program: the
-*dynamical* parameters (initial state, SRP scale, stochastic batches, GM of the Earth and Moon)
-through the propagation — one dense solve of the variational equations
-(`propagation.linearised`), the observables differentiated through its `LinearTrajectory`
-y(t) + Φ(t)·δp at δp = 0, the same Jacobian as `jax.jacfwd` through `propagate` (to 1e-14 on
-cycle 14) at a quarter of the cost — which also gives Φ(t) = ∂x(t)/∂p on the mapping grid; the
-*measurement* parameters (Moon radius, star directions, stations, media, EOP) as further
-columns of the same `jax.jacfwd`, on the same trajectory at δp = 0 (the reference). Range and
-Doppler rows share one light-time solution (`measurements.two_way_rows`). Event times are
-differentiated by the implicit function theorem.
+function of every parameter, by `jax.jacfwd` in three compiled programs:
 
-One program instead of a dynamical and a measurement pass traces and compiles the observables
-once: the first cycle's Jacobians (full model, cycle 16, all else fixed) 113 s -> 58 s on the
-2-core host, with the quick study's tables byte-identical (`benchmarks/README.md`).
+- `_arc_solution`: one dense solve of the variational equations (`propagation.linearised`)
+  for the *dynamical* parameters (initial state, SRP scale, stochastic batches, GM of the Earth
+  and Moon), which also gives Φ(t) = ∂x(t)/∂p on the mapping grid;
+- `_tracking_rows`: range and Doppler rows (one light-time solution for both,
+  `measurements.two_way_rows`), `TRACKING_CHUNK` pairs per call, differentiated with respect to
+  the dynamical parameters through the solve's `LinearTrajectory` y(t) + Φ(t)·δp at δp = 0
+  (the same Jacobian as `jax.jacfwd` through `propagate`, to 1e-14 on cycle 14, at a quarter of
+  the cost) and to the radiometric parameters (stations, media, EOP) in the same `jax.jacfwd`;
+- `_event_rows`: occultation times, `EVENT_CHUNK` events per call, differentiated by the
+  implicit function theorem with respect to the dynamical parameters, the Moon's radius and
+  the event's own star direction.
+
+Their shapes depend on the force model's stochastic batch count and the mapping grid alone,
+not on how many rows a study's cycles have, so `compile_ahead` compiles them in a thread while
+the study plans its cycles (`study.run`). Until 2026-12-22 this was one program with every row
+and every column (a star's columns on every row): the same Jacobians bit for bit on cycles 9
+and 16 (`benchmarks/README.md`).
 
 Rows are ordered: radiometric rows of the padded schedule (range and Doppler, with their mask),
 then one row per visible occultation event. Noise and a priori sigmas are not here: they enter
@@ -24,6 +29,7 @@ the covariance calls (`study.covariance`).
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import equinox as eqx
 import jax
@@ -33,6 +39,7 @@ from jax.flatten_util import ravel_pytree
 
 from .. import constants
 from ..compiled import prechecked, stage
+from ..dynamics import Dynamics
 from ..estimation.jacobians import OCCULTATION, Jacobians
 from ..estimation.parameters import catalogue_star_sigma
 from ..measurements import two_way_rows
@@ -54,8 +61,8 @@ from .config import DOPPLER_MEDIA, StudyConfig
 from .plan import ArcPlan
 from .timing import event_timing_sigmas
 
-__all__ = ["ArcJacobians", "ArcPadding", "arc_jacobians", "with_media", "mapping_grid",
-           "state_partials", "row_epochs"]
+__all__ = ["ArcJacobians", "ArcPadding", "arc_jacobians", "compile_ahead", "with_media",
+           "mapping_grid", "state_partials", "row_epochs"]
 
 #: Column-name prefixes of the media parameters (troposphere and ionosphere).
 MEDIA_PREFIXES = ("trop_dry.", "trop_wet.", "iono_day.", "iono_night.")
@@ -136,38 +143,6 @@ def _measurement_names(flat: list[str], stations: tuple[str, ...]) -> list[str]:
     return out
 
 
-def _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations, media_model):
-    """Stacked observables: range rows, Doppler rows, occultation times (all padded).
-    `media_model`: (ionosphere reference frequency [Hz], media in Doppler), static."""
-    f_ref, doppler_media = media_model
-    # Range and Doppler rows in one vmapped light-time solution (range_2way and doppler_2way
-    # of each row, bit for bit).
-    rng, dop = two_way_rows(pm, arc["t_range"], arc["s_range"], arc["t_doppler"],
-                            arc["s_doppler"], spacecraft_state=traj, eph=eph, eo=eo,
-                            stations=stations, doppler_media=doppler_media,
-                            iono_reference_hz=f_ref)
-    if arc["lower"].shape[0] == 0:
-        return jnp.concatenate([rng, dop])
-    # Tangent-plane offsets: α* = Δα cos δ (east) and δ (north), as the estimation names.
-    ra = arc["ra"] + dra / jnp.cos(arc["dec"])
-    dec = arc["dec"] + ddec
-
-    def occ(a, d, plx, pmr, pmd, lo, hi):
-        return occultation_time(traj, eph, Star(a, d, plx, pmr, pmd), radius, lo, hi).t
-
-    times = jax.vmap(occ)(ra, dec, arc["parallax"], arc["pm_ra"], arc["pm_dec"], arc["lower"],
-                          arc["upper"])
-    return jnp.concatenate([rng, dop, times])
-
-
-def _with_primal(f):
-    def g(x):
-        out = f(x)
-        return out, out
-
-    return g
-
-
 def _merge_dynamical(base, sub):
     # The free dynamical parameters into the model's: a subset of the GMs, the rest whole.
     return {**base, **sub, "gm": {**base["gm"], **sub["gm"]}}
@@ -176,11 +151,14 @@ def _merge_dynamical(base, sub):
 def _free_dynamical(plan: ArcPlan):
     # The differentiated dynamical parameters of an arc: (y0, {GMs of the Earth and Moon,
     # SRP scale, stochastic batches}), in the order of the Jacobian's columns.
-    base = plan.dynamics.default_params()
-    return (jnp.asarray(plan.y0), {"gm": {"earth": base["gm"]["earth"],
-                                          "moon": base["gm"]["moon"]},
-                                   "srp_scale": jnp.asarray(plan.srp_scale),
-                                   "stochastic": base["stochastic"]})
+    return _free_parameters(plan.dynamics, plan.y0, plan.srp_scale)
+
+
+def _free_parameters(dyn, y0, srp_scale):
+    base = dyn.default_params()
+    return (jnp.asarray(y0), {"gm": {"earth": base["gm"]["earth"], "moon": base["gm"]["moon"]},
+                              "srp_scale": jnp.asarray(srp_scale),
+                              "stochastic": base["stochastic"]})
 
 
 def _used_columns(plan: ArcPlan, free_dyn):
@@ -242,32 +220,121 @@ def row_epochs(plan: ArcPlan, padding: ArcPadding) -> np.ndarray:
     return np.concatenate(parts)
 
 
-@stage("study.arc_jacobian")
+#: Rows per call of the Jacobian programs: range + Doppler pairs, and occultation events. The
+#: programs' shapes then depend on the force model alone (its stochastic batch count), not on a
+#: study's padding, so they can be compiled before the plans exist (`compile_ahead`).
+TRACKING_CHUNK = 512
+EVENT_CHUNK = 64
+
+
+@stage("study.arc_solution")
 @prechecked
-def _arc_jacobian(dyn, free_dyn, free_meas, t0, t1, grid, arc, eph, eo, stations, options,
-                  media_model):
+def _arc_solution(dyn, free_dyn, t0, t1, grid, options):
     # One dense solve of the variational equations gives y(t) and Φ(t) = ∂y(t)/∂x for every
-    # dynamical column x; the observables are differentiated (one jax.jacfwd) through the
-    # trajectory y(t) + Φ(t)·dx at dx = 0, together with the measurement parameters: the
-    # Jacobian through the propagation without carrying each column through the solver, and
-    # the observables traced and compiled once for both kinds of column.
-    base = dyn.default_params()
+    # dynamical column x; the rows are differentiated (`_tracking_rows`, `_event_rows`) through
+    # the trajectory y(t) + Φ(t)·dx at dx = 0, without carrying each column through the solver.
     # Traced without its per-evaluation checks (`compiled.prechecked`), which `arc_jacobians`
-    # makes on the host, and without throwing: the solve's failure flags are returned. The
-    # program then holds no host callback, so JAX's persistent compilation cache keeps it.
-    lin = linearised_split(dyn, free_dyn, base, t0, t1, _merge_dynamical, options, throw=False)
-    x_meas, unravel = ravel_pytree(free_meas)
+    # makes on the host, and without throwing: the solve's failure flags are returned. No
+    # program here holds a host callback, so JAX's persistent compilation cache keeps them.
+    lin = linearised_split(dyn, free_dyn, dyn.default_params(), t0, t1, _merge_dynamical,
+                           options, throw=False)
+    states = jax.vmap(lin.state)(grid)
+    phi = jax.vmap(lin.jacobian)(grid)
+    return lin, states, phi, solve_failure(lin.solution)
+
+
+@stage("study.tracking_rows")
+@prechecked
+def _tracking_rows(lin, pm, t_range, s_range, t_doppler, s_doppler, eph, eo, stations,
+                   media_model):
+    # Range and Doppler rows (one vmapped light-time solution, `measurements.two_way_rows`) and
+    # their Jacobian w.r.t. the dynamical offset and the radiometric parameters (one jacfwd).
+    f_ref, doppler_media = media_model
+    x_pm, unravel = ravel_pytree(pm)
     n_dyn = lin.dp.size
 
     def h(x):
         traj = eqx.tree_at(lambda tr: tr.dp, lin, x[:n_dyn])
-        pm, radius, dra, ddec = unravel(x[n_dyn:])
-        obs = _observables(traj, pm, radius, dra, ddec, arc, eph, eo, stations, media_model)
-        return obs, traj.states(grid)
+        rng, dop = two_way_rows(unravel(x[n_dyn:]), t_range, s_range, t_doppler, s_doppler,
+                                spacecraft_state=traj, eph=eph, eo=eo, stations=stations,
+                                doppler_media=doppler_media, iono_reference_hz=f_ref)
+        return jnp.concatenate([rng, dop])
 
-    (H, phi), (obs, states) = jax.jacfwd(_with_primal(h), has_aux=True)(
-        jnp.concatenate([lin.dp, x_meas]))
-    return H[:, :n_dyn], H[:, n_dyn:], phi[..., :n_dyn], states, solve_failure(lin.solution)
+    H = jax.jacfwd(h)(jnp.concatenate([lin.dp, x_pm]))
+    return H[:, :n_dyn], H[:, n_dyn:]
+
+
+@stage("study.event_rows")
+@prechecked
+def _event_rows(lin, radius, ra, dec, parallax, pm_ra, pm_dec, lower, upper, eph):
+    # Occultation times by the implicit function theorem, each event's row w.r.t. the dynamical
+    # offset, the Moon's radius and its own star's tangent-plane offsets α* = Δα cos δ (east)
+    # and δ (north), as the estimation names them: (events, n_dyn + 3).
+    n_dyn = lin.dp.size
+
+    def occ(x, a, d, plx, pmr, pmd, lo, hi):
+        traj = eqx.tree_at(lambda tr: tr.dp, lin, x[:n_dyn])
+        star = Star(a + x[n_dyn + 1] / jnp.cos(d), d + x[n_dyn + 2], plx, pmr, pmd)
+        return occultation_time(traj, eph, star, x[n_dyn], lo, hi).t
+
+    x0 = jnp.concatenate([lin.dp, jnp.stack([radius, 0.0 * radius, 0.0 * radius])])
+    return jax.vmap(jax.jacfwd(occ), in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+        x0, ra, dec, parallax, pm_ra, pm_dec, lower, upper)
+
+
+def _chunks(n: int, size: int, calls: int | None = None) -> list[np.ndarray]:
+    # Indices of n rows in `calls` calls of `size` rows each (default: as few as hold them);
+    # the padding repeats row 0.
+    calls = max(1, -(-n // size)) if calls is None else calls
+    idx = pad_index(n, calls * size)
+    return [idx[i:i + size] for i in range(0, idx.size, size)]
+
+
+def compile_ahead(t0: float, t1: float, y0, *, eph, eo, catalog, n_batches: int, n_grid: int,
+                  config: StudyConfig = StudyConfig(), stations: tuple[str, ...] | None = None,
+                  ) -> threading.Thread:
+    """Start a thread that compiles the Jacobian programs of `arc_jacobians` for arcs with
+    `n_batches` stochastic batches (`plan_arc(n_batches=)`) and an `ArcPadding` of `n_grid`
+    mapping epochs, before any plan exists: their shapes depend on nothing else (rows go in
+    calls of `TRACKING_CHUNK` and `EVENT_CHUNK`).
+
+    XLA compiles without holding Python's lock, so on a machine with a core to spare the
+    ~25 s of the first cycle's Jacobian programs (tracing, then XLA) run beside the plans of
+    the study's cycles. The thread solves the variational equations of the arc [`t0`, `t1`]
+    from `y0` once (the row programs are compiled on its trajectory); `eph`, `eo`, `catalog`
+    and `config` must be those the study then passes to `arc_jacobians` (`stations`: the
+    schedule's, default every ESTRACK station), or the later calls compile their own programs.
+    Join the thread before the first `arc_jacobians` call; a failure in it only means that call
+    compiles (and reports any real error) itself.
+    """
+    st_names = tuple(ESTRACK) if stations is None else tuple(stations)
+
+    def run():
+        try:
+            dyn = Dynamics.lumio(eph, t0=t0, t1=t1, degree_earth=config.degree_earth,
+                                 degree_moon=config.degree_moon, earth_orientation=eo,
+                                 n_batches=n_batches)
+            # Arrays as arc_jacobians makes them (numpy in, the same dtypes and weak types).
+            grid = jnp.asarray(np.full(n_grid, float(t0)))
+            lin, *_ = _arc_solution(dyn, _free_parameters(dyn, y0, 1.0), jnp.asarray(t0),
+                                    jnp.asarray(t1), grid, config.solver_options)
+            z = jnp.asarray(np.full(TRACKING_CHUNK, float(t0)))
+            s = jnp.asarray(np.zeros(TRACKING_CHUNK, dtype=np.int32))
+            e = np.zeros(EVENT_CHUNK, dtype=int)
+            _tracking_rows.lower(lin, radiometric_params(tuple(ESTRACK[n] for n in st_names)),
+                                 z, s, z, s, eph, eo, tuple(ESTRACK[n] for n in st_names),
+                                 config.media_model).compile()
+            st = catalog.select(e)
+            lo = np.full(EVENT_CHUNK, float(t0))
+            _event_rows.lower(lin, jnp.asarray(constants.R_MOON), st.ra, st.dec, st.parallax,
+                              st.pm_ra, st.pm_dec, jnp.asarray(lo), jnp.asarray(lo + 1.0),
+                              eph).compile()
+        except Exception:  # noqa: BLE001 - arc_jacobians' own call reports any real error
+            pass
+
+    th = threading.Thread(target=run, name="lumiojax-compile-jacobians", daemon=True)
+    th.start()
+    return th
 
 
 def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
@@ -311,25 +378,18 @@ def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
             f"padding {pad}; build it with ArcPadding.for_plans over all arcs"
         )
     rr, rd = pad_index(ir.size, pad.n_tracking), pad_index(idp.size, pad.n_tracking)
-    t_rx, s_rx = np.asarray(sch.t_receive), np.asarray(sch.station)
-    arc = {"t_range": jnp.asarray(t_rx[ir][rr]), "s_range": jnp.asarray(s_rx[ir][rr]),
-           "t_doppler": jnp.asarray(t_rx[idp][rd]), "s_doppler": jnp.asarray(s_rx[idp][rd])}
-    re = pad_index(n_ev, pad.n_events) if n_ev else np.zeros(0, dtype=int)
-    if n_ev:
-        stars = catalog.select(np.asarray(ev["star"], dtype=int)[re])
-        arc.update(ra=stars.ra, dec=stars.dec, parallax=stars.parallax, pm_ra=stars.pm_ra,
-                   pm_dec=stars.pm_dec)
-    arc.update(lower=jnp.asarray(np.asarray(ev["lower"])[re]),
-               upper=jnp.asarray(np.asarray(ev["upper"])[re]))
-    m_ev = re.size
+    # Station indices as int32 whatever the schedule holds (compile_ahead makes the same).
+    t_rx, s_rx = np.asarray(sch.t_receive), np.asarray(sch.station, dtype=np.int32)
+    m_ev = pad.n_events if n_ev else 0
+    re = pad_index(n_ev, m_ev) if n_ev else np.zeros(0, dtype=int)
+    if ir.size == 0 or idp.size == 0:
+        raise ValueError(f"arc {plan.number} has {ir.size} range and {idp.size} Doppler rows; "
+                         "the study needs both: plan it with tracking passes (plan_arc(passes=))")
     p_meas0 = radiometric_params(stations)
-
-    # -- dynamical parameters through the propagation, measurement parameters beside them --
     free_dyn = _free_dynamical(plan)
-    free_meas = (p_meas0, jnp.asarray(constants.R_MOON), jnp.zeros(m_ev), jnp.zeros(m_ev))
-    # The checks the program leaves out (`_arc_jacobian`), on the host: the arc (with the
-    # occultation search's 5 s of light-time margin before it) and the event brackets inside
-    # it (the mapping grid is, by construction); the light-time epochs after the call.
+    # The checks the programs leave out, on the host: the arc (with the occultation search's
+    # 5 s of light-time margin before it), the event brackets inside it (the mapping grid is,
+    # by construction) and the light-time epochs once the trajectory is known.
     check_arc(dyn, plan.y0, t0, t1)
     if t0 - 5.0 < eph.t_start:
         raise ValueError(f"arc {plan.number} starts less than 5 s (the Moon's light time, with "
@@ -340,41 +400,73 @@ def arc_jacobians(plan: ArcPlan, *, eph, eo, catalog, config=StudyConfig(),
                      and np.all(lo_ev < hi_ev)):
         raise ValueError(f"arc {plan.number}: an event bracket lies outside the arc "
                          f"[{t0:.3f}, {t1:.3f}] s TDB; take the events of this arc's plan_arc")
-    H_dyn, H_meas, phi, states, (max_steps, failed) = _arc_jacobian(
-        dyn, free_dyn, free_meas, jnp.asarray(t0), jnp.asarray(t1), jnp.asarray(grid_p), arc,
-        eph, eo, stations, config.solver_options, config.media_model)
+    lin, states, phi, (max_steps, failed) = _arc_solution(
+        dyn, free_dyn, jnp.asarray(t0), jnp.asarray(t1), jnp.asarray(grid_p),
+        config.solver_options)
     raise_solve_failure(max_steps, failed, config.solver_options)
+    states = np.asarray(states)[:n_grid]
     # Reception epochs (both ends of every Doppler count) against the trajectory's span, with
     # the light time bounded by the largest distance on the mapping grid and the motion
     # between two grid epochs.
-    r_max = float(np.max(np.linalg.norm(np.asarray(states)[:n_grid, :3], axis=1))
-                  + 0.5 * config.grid_step_s * np.max(np.linalg.norm(
-                      np.asarray(states)[:n_grid, 3:], axis=1)))
-    half = 0.5 * COUNT_TIME  # two_way_rows' count, as `_observables` calls it
+    r_max = float(np.max(np.linalg.norm(states[:, :3], axis=1))
+                  + 0.5 * config.grid_step_s * np.max(np.linalg.norm(states[:, 3:], axis=1)))
+    half = 0.5 * COUNT_TIME  # two_way_rows' count, as `_tracking_rows` calls it
     check_light_time_span(np.concatenate([t_rx[ir], t_rx[idp] - half, t_rx[idp] + half]),
                           t0, t1, r_max)
+    # Range and Doppler rows, TRACKING_CHUNK of each per call.
+    n_dyn = int(lin.dp.size)
+    n_calls = -(-max(ir.size, idp.size) // TRACKING_CHUNK)
+    parts = []
+    for jr, jd in zip(_chunks(ir.size, TRACKING_CHUNK, n_calls),
+                      _chunks(idp.size, TRACKING_CHUNK, n_calls)):
+        parts.append(_tracking_rows(
+            lin, p_meas0, jnp.asarray(t_rx[ir][jr]), jnp.asarray(s_rx[ir][jr]),
+            jnp.asarray(t_rx[idp][jd]), jnp.asarray(s_rx[idp][jd]), eph, eo, stations,
+            config.media_model))
+    H_tr_dyn = np.concatenate([np.asarray(d) for d, _ in parts]).reshape(
+        n_calls, 2, TRACKING_CHUNK, n_dyn)
+    H_tr_pm = np.concatenate([np.asarray(m) for _, m in parts]).reshape(
+        n_calls, 2, TRACKING_CHUNK, -1)
+    n_pm = H_tr_pm.shape[-1]
+    # Rows in call order -> real rows -> the study's padded layout (pad_index: copies of row 0).
+    flat = lambda a, i: a[:, i].reshape(-1, a.shape[-1])  # noqa: E731
+    Hr_dyn, Hd_dyn = flat(H_tr_dyn, 0)[rr], flat(H_tr_dyn, 1)[rd]
+    Hr_pm, Hd_pm = flat(H_tr_pm, 0)[rr], flat(H_tr_pm, 1)[rd]
+    # Occultation rows, EVENT_CHUNK per call: d t / d(dynamical, Moon radius, own star α*, δ).
+    He = np.zeros((0, n_dyn + 3))
+    if n_ev:
+        ev_parts = []
+        for je in _chunks(n_ev, EVENT_CHUNK):
+            st = catalog.select(np.asarray(ev["star"], dtype=int)[je])
+            ev_parts.append(np.asarray(_event_rows(
+                lin, jnp.asarray(constants.R_MOON), st.ra, st.dec, st.parallax, st.pm_ra,
+                st.pm_dec, jnp.asarray(lo_ev[je]), jnp.asarray(hi_ev[je]), eph)))
+        He = np.concatenate(ev_parts)[:n_ev][re]
+    nt = pad.n_tracking
+    H_dyn = np.concatenate([Hr_dyn, Hd_dyn, He[:, :n_dyn]])
     keep, names_dyn, n_used = _used_columns(plan, free_dyn)
-    H_dyn, phi = np.asarray(H_dyn)[:, keep], np.asarray(phi)[:n_grid][:, :, keep]
-    states = np.asarray(states)[:n_grid]
-    H_meas = np.asarray(H_meas)
-    n_pm = len(flatten_names(p_meas0))
+    H_dyn, phi = H_dyn[:, keep], np.asarray(phi)[:n_grid][:, :, keep]
     names_pm = _measurement_names(flatten_names(p_meas0), st_names)
+    if len(names_pm) != n_pm:
+        raise AssertionError(f"{len(names_pm)} radiometric parameter names for {n_pm} columns")
+    cols = [np.concatenate([Hr_pm, Hd_pm, np.zeros((m_ev, n_pm))]),
+            np.concatenate([np.zeros(2 * nt), He[:, n_dyn]])[:, None]]
     hips = np.asarray(ev["hip"], dtype=int)
     uniq, first = np.unique(hips, return_index=True)
-    # One star seen in several events is one parameter: sum its (real) event columns.
-    cols = [H_meas[:, : n_pm], H_meas[:, n_pm : n_pm + 1]]
+    # One star seen in several events is one parameter: its column holds each of its (real)
+    # events' derivatives; padded rows have none.
+    real_ev = np.arange(m_ev) < n_ev
     star_names = []
-    ra_cols = H_meas[:, n_pm + 1 : n_pm + 1 + m_ev][:, :n_ev]
-    dec_cols = H_meas[:, n_pm + 1 + m_ev :][:, :n_ev]
     for hip in uniq:
-        sel = hips == hip
-        cols += [ra_cols[:, sel].sum(axis=1, keepdims=True),
-                 dec_cols[:, sel].sum(axis=1, keepdims=True)]
+        sel = real_ev & (hips[re] == hip) if n_ev else np.zeros(0, dtype=bool)
+        for k in (1, 2):
+            c = np.zeros(2 * nt + m_ev)
+            c[2 * nt:][sel] = He[sel, n_dyn + k]
+            cols.append(c[:, None])
         star_names += [f"star.{hip}.ra", f"star.{hip}.dec"]
     H = np.concatenate([H_dyn] + cols, axis=1)
     names = names_dyn + names_pm + ["moon_radius"] + star_names
 
-    nt = pad.n_tracking
     kind = np.concatenate([np.full(nt, RANGE), np.full(nt, DOPPLER), np.full(m_ev, OCCULTATION)])
     real = lambda n, size: np.arange(size) < n  # noqa: E731
     mask = np.concatenate([real(ir.size, nt), real(idp.size, nt), real(n_ev, m_ev)])

@@ -28,7 +28,7 @@ from ..measurements.media import S_BAND_REFERENCE_HZ as _S, X_BAND_REFERENCE_HZ 
 from . import report
 from .config import StudyConfig
 from .covariance import analyse_arc, arc_sensitivity, budget_arc, consider_crossings
-from .jacobians import ArcPadding, arc_jacobians, with_media
+from .jacobians import ArcPadding, arc_jacobians, compile_ahead, mapping_grid, with_media
 from .localisation import KINDS, LOCALISATION_COLUMNS, localise_arc
 from .plan import ArcPlan, plan_arc
 from .sequential import autonomous_arc
@@ -246,6 +246,9 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
     out.mkdir(parents=True, exist_ok=True)
     # Explicit cycles: plan only those; otherwise every cycle (the quick setting picks from all).
     to_plan = None if cycles is None else [n for n in numbers if n in set(map(int, cycles))]
+    # The Jacobian programs' shapes are known before the plans: compile them beside planning.
+    ahead = _compile_jacobians_ahead(
+        setup, (to_plan if to_plan is not None else numbers), config)
     if n_proc > 1 and (full or cycles is not None):
         # The cycles analysed are known before planning: each process plans its own share,
         # padded as one process planning them all would (the batch count of the longest, and
@@ -269,6 +272,7 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
 
     # This process's share of the cycles (all of them in a single process).
     mine = chosen[rank::n_proc]
+    ahead.join()
     records = {k: _analyse_cycle(plans[k], setup, config, padding)
                for k in tqdm(mine, desc="Jacobians and covariances", disable=not progress)}
     planned = {k: {"t0": p.t0, "visible_occultations": int(p.events["t"].size),
@@ -562,6 +566,18 @@ def _analyse_cycle(p: ArcPlan, setup: StudySetup, config: StudyConfig,
             "localisation": loc_rows, "curve": curve, "localisation_map": loc_map,
             "timing": timing_rows, "event_sigmas": event_sigmas, "autonomous": auto_rows,
             "timings": clock}
+
+
+def _compile_jacobians_ahead(setup: StudySetup, numbers: Sequence[int], config: StudyConfig):
+    """`jacobians.compile_ahead` for the cycles `numbers` planned together (their batch count
+    and mapping grid, as `plan_cycles` and `ArcPadding.for_plans` will size them), on the
+    first cycle's reference state (computed here, in the calling thread)."""
+    cs = [setup.cycle(n) for n in numbers]
+    n_grid = max(mapping_grid(c.start, c.end, config.grid_step_s).size for c in cs)
+    y0 = setup.reference.exact_state(cs[0].start, setup.dynamics)
+    return compile_ahead(cs[0].start, cs[0].end, y0, eph=setup.eph, eo=setup.eo,
+                         catalog=setup.catalog, n_batches=_batch_count(setup, numbers),
+                         n_grid=n_grid, config=config)
 
 
 def _batch_count(setup: StudySetup, numbers: Sequence[int]) -> int:
