@@ -37,8 +37,9 @@ MIN_SCAN = 1024
 #: Epochs of the coarse screening grid (vmapped over time for every star): padded by repeating
 #: t1, whose zero-width intervals are cut off again before the flags are read.
 MIN_COARSE = 128
-#: Candidate (star, coarse interval) pairs of the subdivision stage: padded to a power of two,
-#: at least this (repeating the first candidate, whose duplicate brackets are dropped).
+#: Candidate (star, coarse interval) pairs per call of the subdivision stage (the last call
+#: padded by repeating its first candidate, whose duplicate brackets are dropped): one compiled
+#: subdivision for every arc, whatever its candidate count.
 MIN_CANDIDATES = 256
 #: Largest power-of-two fine-sample count of one coarse interval: the buckets that group the
 #: candidates into static shapes stop here (the fine step of a longer interval is then coarser

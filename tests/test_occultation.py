@@ -321,7 +321,16 @@ def test_subdivision_overflow_retries_with_more_slots(eml2, eml2_events, catalog
     monkeypatch.setattr(search, "WIDTH_FACTOR", 1)
     ev = occ.find_events(eml2["traj"], catalog, eph, eml2["t0"], eml2["t1"])
     print(f"\nsubdivision work-list sizes tried: {calls}; {int(ev.count)} events")
-    assert len(calls) >= 2 and all(b == 4 * a for a, b in zip(calls, calls[1:]))
+    # One call per block of MIN_CANDIDATES candidates, each retried with 4x the slots until
+    # its list holds: the sizes restart at the block's first size.
+    first = search.MIN_CANDIDATES
+    runs = [[]]
+    for w in calls:
+        if w == first and runs[-1]:
+            runs.append([])
+        runs[-1].append(w)
+    assert all(r[0] == first and all(b == 4 * a for a, b in zip(r, r[1:])) for r in runs)
+    assert any(len(r) >= 2 for r in runs), calls
     for k in ("t", "star", "lower", "upper", "kind", "mask", "dEdt"):
         np.testing.assert_array_equal(np.asarray(getattr(ev, k)),
                                       np.asarray(getattr(eml2_events, k)))  # fmt: skip

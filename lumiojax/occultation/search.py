@@ -592,30 +592,35 @@ def find_events(
     m_k = np.array([next_pow2(int(math.ceil(w / hh - 1e-9)), 1) for w, hh in zip(widths, h_k)])
     m_k = np.minimum(m_k, MAX_FINE_PER_INTERVAL)
     if n_cand:
-        n_pad = next_pow2(n_cand, MIN_CANDIDATES)
-        pick = pad_index(n_cand, n_pad)
-        cs = Star(*(np.asarray(x)[si[pick]] for x in stars))
-        width = WIDTH_FACTOR * n_pad
-        while True:
-            out_b, n_b, over = _subdivide(
-                observer,
-                ephemeris,
-                cs,
-                tc_np[ki[pick]],
-                widths[ki[pick]],
-                L_k[ki[pick]],
-                np.log2(m_k[ki[pick]]).astype(int),
-                ξ_arr,
-                width=width,
-            )
-            if not bool(over):
-                break
-            width *= 4  # more sub-intervals near E = 0 than slots: again, with more (rare)
-        n_b = int(n_b)
-        c_b, lo, hi, e_lo, e_hi = (np.asarray(x)[:n_b] for x in out_b)
-        # Padded candidates repeat candidate 0: their brackets are duplicates, dropped here.
-        real = c_b < n_cand
-        lo, hi, e_lo, e_hi, rows = lo[real], hi[real], e_lo[real], e_hi[real], si[c_b[real]]
+        # MIN_CANDIDATES candidates per call (the last call padded by repeating its first,
+        # whose duplicate brackets are dropped): one compiled subdivision for every arc.
+        blocks = []
+        for start in range(0, n_cand, MIN_CANDIDATES):
+            idx = np.arange(start, min(start + MIN_CANDIDATES, n_cand))
+            sel = idx[pad_index(idx.size, MIN_CANDIDATES)]
+            cs = Star(*(np.asarray(x)[si[sel]] for x in stars))
+            width = WIDTH_FACTOR * MIN_CANDIDATES
+            while True:
+                out_b, n_b, over = _subdivide(
+                    observer,
+                    ephemeris,
+                    cs,
+                    tc_np[ki[sel]],
+                    widths[ki[sel]],
+                    L_k[ki[sel]],
+                    np.log2(m_k[ki[sel]]).astype(int),
+                    ξ_arr,
+                    width=width,
+                )
+                if not bool(over):
+                    break
+                width *= 4  # more sub-intervals near E = 0 than slots: again, with more (rare)
+            n_b = int(n_b)
+            c_b, b_lo, b_hi, b_elo, b_ehi = (np.asarray(x)[:n_b] for x in out_b)
+            real = c_b < idx.size
+            blocks.append((b_lo[real], b_hi[real], b_elo[real], b_ehi[real],
+                           si[idx[c_b[real]]]))
+        lo, hi, e_lo, e_hi, rows = (np.concatenate(z) for z in zip(*blocks))
     else:
         lo = hi = e_lo = e_hi = np.zeros(0)
         rows = np.zeros(0, np.int64)
