@@ -82,6 +82,7 @@ def main(argv=None):
         ("plans: tracking schedule", t["plan_schedule_s"]),
         ("plans: occultation search", t["plan_events_s"]),
         ("plans: camera rules", t["plan_visibility_s"]),
+        ("Jacobian compile: wait after plans", t.get("jacobian_compile_wait_s", 0.0)),
         ("Jacobians (compiled beside the plans)", float(np.sum(pc["jacobians_s"]))),
         ("filter (covariance, 2 scenarios)", float(np.sum(pc["covariance_s"]))),
         ("consider budget, media variants", float(np.sum(pc["budget_and_media_s"]))),
@@ -105,8 +106,9 @@ def main(argv=None):
               f"{(j[0] - later) / sum(j):.0%} of the stage")
     # Issue 18's targets for a cold start (no compilation cache) on an idle 2-core host.
     print(f"time to first result: study {wall:.1f} s with imports (target < 60 s quick, cold); "
-          f"first cycle's Jacobians {j[0]:.1f} s (target < 20 s cold); plans + Jacobians "
-          f"{t['plans_s'] + float(np.sum(j)):.1f} s (the programs compile during the plans)")
+          f"first cycle's Jacobians {j[0]:.1f} s (target < 20 s cold); plans + compile wait + "
+          f"Jacobians {t['plans_s'] + t.get('jacobian_compile_wait_s', 0.0) + float(np.sum(j)):.1f}"
+          " s (the programs compile during the plans)")
     rec = {"device": s["device"], "setting": s["setting"], "cycles": s["cycles_analysed"],
            "total_s": t["total_s"], "baseline_propagation_s": prop,
            "stages_s": dict(stages), "per_cycle": pc}

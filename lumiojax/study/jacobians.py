@@ -301,7 +301,8 @@ def compile_ahead(t0: float, t1: float, y0, *, eph, eo, catalog, n_batches: int,
     XLA compiles without holding Python's lock, so on a machine with a core to spare the
     ~25 s of the first cycle's Jacobian programs (tracing, then XLA) run beside the plans of
     the study's cycles. The thread solves the variational equations of the arc [`t0`, `t1`]
-    from `y0` once (the row programs are compiled on its trajectory); `eph`, `eo`, `catalog`
+    from `y0` once (the row programs are compiled on its trajectory; `y0` may be a function
+    returning it, called in the thread); `eph`, `eo`, `catalog`
     and `config` must be those the study then passes to `arc_jacobians` (`stations`: the
     schedule's, default every ESTRACK station), or the later calls compile their own programs.
     Join the thread before the first `arc_jacobians` call; a failure in it only means that call
@@ -311,12 +312,13 @@ def compile_ahead(t0: float, t1: float, y0, *, eph, eo, catalog, n_batches: int,
 
     def run():
         try:
+            y = np.asarray(y0() if callable(y0) else y0, dtype=float)
             dyn = Dynamics.lumio(eph, t0=t0, t1=t1, degree_earth=config.degree_earth,
                                  degree_moon=config.degree_moon, earth_orientation=eo,
                                  n_batches=n_batches)
             # Arrays as arc_jacobians makes them (numpy in, the same dtypes and weak types).
             grid = jnp.asarray(np.full(n_grid, float(t0)))
-            lin, *_ = _arc_solution(dyn, _free_parameters(dyn, y0, 1.0), jnp.asarray(t0),
+            lin, *_ = _arc_solution(dyn, _free_parameters(dyn, y, 1.0), jnp.asarray(t0),
                                     jnp.asarray(t1), grid, config.solver_options)
             z = jnp.asarray(np.full(TRACKING_CHUNK, float(t0)))
             s = jnp.asarray(np.zeros(TRACKING_CHUNK, dtype=np.int32))

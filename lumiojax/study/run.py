@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import os
 import subprocess
 import time
@@ -272,7 +273,9 @@ def run_study(out_dir, *, full: bool = False, cycles=None, config: StudyConfig =
 
     # This process's share of the cycles (all of them in a single process).
     mine = chosen[rank::n_proc]
-    ahead.join()
+    T = time.perf_counter()
+    ahead.join()  # the Jacobian programs: whatever of their compilation outlasted the plans
+    timings["jacobian_compile_wait_s"] = time.perf_counter() - T
     records = {k: _analyse_cycle(plans[k], setup, config, padding)
                for k in tqdm(mine, desc="Jacobians and covariances", disable=not progress)}
     planned = {k: {"t0": p.t0, "visible_occultations": int(p.events["t"].size),
@@ -570,11 +573,12 @@ def _analyse_cycle(p: ArcPlan, setup: StudySetup, config: StudyConfig,
 
 def _compile_jacobians_ahead(setup: StudySetup, numbers: Sequence[int], config: StudyConfig):
     """`jacobians.compile_ahead` for the cycles `numbers` planned together (their batch count
-    and mapping grid, as `plan_cycles` and `ArcPadding.for_plans` will size them), on the
-    first cycle's reference state (computed here, in the calling thread)."""
+    and mapping grid, as `plan_cycles` and `ArcPadding.for_plans` will size them), from the
+    reference's tabulated state at the first cycle's start (in the thread: only shapes matter
+    there, and the exact state would compile the segment propagation a second time)."""
     cs = [setup.cycle(n) for n in numbers]
     n_grid = max(mapping_grid(c.start, c.end, config.grid_step_s).size for c in cs)
-    y0 = setup.reference.exact_state(cs[0].start, setup.dynamics)
+    y0 = functools.partial(setup.reference.state, cs[0].start)
     return compile_ahead(cs[0].start, cs[0].end, y0, eph=setup.eph, eo=setup.eo,
                          catalog=setup.catalog, n_batches=_batch_count(setup, numbers),
                          n_grid=n_grid, config=config)
