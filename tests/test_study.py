@@ -388,6 +388,18 @@ def test_rows_in_several_calls_equal_one(study_arc, arc_tools, monkeypatch):
     assert rel.max() <= 1e-13
 
 
+def test_arc_jacobians_refuses_an_arc_without_tracking(study_arc, arc_tools):
+    # No range or no Doppler row: a clear error before anything is compiled or run (the rows
+    # would otherwise be indexed out of an empty array).
+    plan, _ = study_arc
+    _, jacobians = arc_tools
+    sch = plan.schedule
+    no_doppler = dataclasses.replace(sch, mask=np.asarray(sch.mask) & (np.asarray(sch.kind) == 0))
+    with pytest.raises(ValueError, match=r"has \d+ range and 0 Doppler rows; the study needs "
+                                         r"both"):
+        jacobians(dataclasses.replace(plan, schedule=no_doppler))
+
+
 def test_arc_jacobians_checks_the_event_brackets_on_the_host(study_arc, arc_tools):
     # The Jacobian program is traced without its per-evaluation checks: a bracket outside the
     # arc is refused on the host, before anything runs.
