@@ -352,9 +352,11 @@ def test_compile_ahead_serves_arc_jacobians(study_arc, arc_tools, eph, earth_ori
     stages = ("study.arc_solution", "study.tracking_rows", "study.event_rows")
     before = trace_counts()
     # y0 as run_study gives it: a function called in the thread.
-    compile_ahead(plan.t0, plan.t1, lambda: plan.y0, eph=eph, eo=earth_orientation, catalog=catalog,
-                  n_batches=plan.dynamics.stochastic_edges.size - 1, n_grid=wider.n_grid,
-                  config=QUICK).join()
+    thread = compile_ahead(plan.t0, plan.t1, lambda: plan.y0, eph=eph, eo=earth_orientation,
+                           catalog=catalog, n_batches=plan.dynamics.stochastic_edges.size - 1,
+                           n_grid=wider.n_grid, config=QUICK)
+    thread.join()
+    assert thread.error is None, thread.error
     ahead = trace_counts()
     J2 = jacobians(plan, wider)
     after = trace_counts()

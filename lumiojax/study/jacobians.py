@@ -277,7 +277,8 @@ def _event_rows(lin, radius, ra, dec, parallax, pm_ra, pm_dec, lower, upper, eph
         star = Star(a + x[n_dyn + 1] / jnp.cos(d), d + x[n_dyn + 2], plx, pmr, pmd)
         return occultation_time(traj, eph, star, x[n_dyn], lo, hi).t
 
-    x0 = jnp.concatenate([lin.dp, jnp.stack([radius, 0.0 * radius, 0.0 * radius])])
+    x0 = jnp.concatenate([lin.dp, jnp.stack([radius, jnp.zeros_like(radius),
+                                             jnp.zeros_like(radius)])])
     return jax.vmap(jax.jacfwd(occ), in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
         x0, ra, dec, parallax, pm_ra, pm_dec, lower, upper)
 
@@ -302,13 +303,14 @@ def compile_ahead(t0: float, t1: float, y0, *, eph, eo, catalog, n_batches: int,
     ~25 s of the first cycle's Jacobian programs (tracing, then XLA) run beside the plans of
     the study's cycles. The thread solves the variational equations of the arc [`t0`, `t1`]
     from `y0` once (the row programs are compiled on its trajectory; `y0` may be a function
-    returning it, called in the thread); `eph`, `eo`, `catalog`
-    and `config` must be those the study then passes to `arc_jacobians` (`stations`: the
-    schedule's, default every ESTRACK station), or the later calls compile their own programs.
+    returning it, called in the thread); `eph`, `eo`, `catalog` and `config` must be those the
+    study then passes to `arc_jacobians` (`stations`: the schedule's, default every ESTRACK
+    station), or the later calls compile their own programs.
     Join the thread before the first `arc_jacobians` call; a failure in it only means that call
-    compiles (and reports any real error) itself.
+    compiles (and reports any real error) itself (the thread's exception, if any, is left in
+    its `error` attribute).
     """
-    st_names = tuple(ESTRACK) if stations is None else tuple(stations)
+    st_all = tuple(ESTRACK[n] for n in (tuple(ESTRACK) if stations is None else stations))
 
     def run():
         try:
@@ -323,18 +325,18 @@ def compile_ahead(t0: float, t1: float, y0, *, eph, eo, catalog, n_batches: int,
             z = jnp.asarray(np.full(TRACKING_CHUNK, float(t0)))
             s = jnp.asarray(np.zeros(TRACKING_CHUNK, dtype=np.int32))
             e = np.zeros(EVENT_CHUNK, dtype=int)
-            _tracking_rows.lower(lin, radiometric_params(tuple(ESTRACK[n] for n in st_names)),
-                                 z, s, z, s, eph, eo, tuple(ESTRACK[n] for n in st_names),
+            _tracking_rows.lower(lin, radiometric_params(st_all), z, s, z, s, eph, eo, st_all,
                                  config.media_model).compile()
             st = catalog.select(e)
             lo = np.full(EVENT_CHUNK, float(t0))
             _event_rows.lower(lin, jnp.asarray(constants.R_MOON), st.ra, st.dec, st.parallax,
                               st.pm_ra, st.pm_dec, jnp.asarray(lo), jnp.asarray(lo + 1.0),
                               eph).compile()
-        except Exception:  # noqa: BLE001 - arc_jacobians' own call reports any real error
-            pass
+        except Exception as err:  # noqa: BLE001 - arc_jacobians' own call reports real errors
+            th.error = err
 
     th = threading.Thread(target=run, name="lumiojax-compile-jacobians", daemon=True)
+    th.error = None
     th.start()
     return th
 
