@@ -83,6 +83,12 @@ def chol_inv(N):
 
 
 def solve_upper_transposed(R, b) -> np.ndarray:
-    """X with Rᵀ X = b for an upper-triangular R (host set-up, float64, numpy out)."""
-    return np.asarray(jsl.solve_triangular(jnp.asarray(R), jnp.asarray(b), trans="T",
-                                           lower=False))
+    """X with Rᵀ X = b for an upper-triangular R (host set-up, float64, numpy out).
+
+    LAPACK's triangular solve through SciPy (a dependency of JAX), not a jitted one: its
+    inputs are host arrays whose shapes differ from arc to arc, and each shape would compile
+    a program of its own (fifteen of them, 3 s of XLA, in a cold quick study)."""
+    import scipy.linalg
+
+    return scipy.linalg.solve_triangular(np.asarray(R, dtype=float), np.asarray(b, dtype=float),
+                                         trans="T", lower=False, check_finite=True)
