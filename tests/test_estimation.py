@@ -234,6 +234,12 @@ def test_mapping_vs_hand_computation():
     ts = np.array([0.0, 1.0, 2.0, 4.0, 8.0])
     avg = est.arc_average(sig, ts)
     np.testing.assert_allclose(avg, np.trapezoid(np.asarray(sig), ts, axis=0) / 8.0, rtol=1e-13)
+    # The same inside a program (traced: the jnp path) as on the host (numpy).
+    traced = jax.jit(est.arc_average)(jnp.asarray(sig), jnp.asarray(ts))
+    np.testing.assert_allclose(traced, avg, rtol=1e-14)
+    for bad in (ts[::-1], ts[:1]):
+        with pytest.raises(ValueError, match="at least two strictly increasing epochs"):
+            est.arc_average(np.asarray(sig)[:bad.size], bad)
 
 
 def _toy_arc():

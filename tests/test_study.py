@@ -297,12 +297,12 @@ def test_study_programs_hold_no_host_callback(study_arc, arc_tools, monkeypatch)
         return lowered.as_text().count("python_cpu_callback")
 
     # What JAX's persistent compilation cache needs: no host callback in the plan's
-    # propagation, the Jacobian program, the covariance analysis and the sweep.
+    # propagation, the Jacobian programs, the covariance analysis, the budget and the sweep.
     import lumiojax.estimation.mapping as mapping
     import lumiojax.estimation.sensitivity as sensitivity
     import lumiojax.study.jacobians as sj
     import lumiojax.study.plan as sp
-    from lumiojax.study import StudyConfig, analyse_arc, arc_sensitivity
+    from lumiojax.study import StudyConfig, analyse_arc, arc_sensitivity, budget_arc
 
     plan, J = study_arc
     captured = {}
@@ -320,11 +320,12 @@ def test_study_programs_hold_no_host_callback(study_arc, arc_tools, monkeypatch)
     capture("tracking_rows", sj, "_tracking_rows")
     capture("event_rows", sj, "_event_rows")
     capture("analysis", mapping, "_analysis")
+    capture("budget", mapping, "_budget")
     capture("propagation", sp, "_propagate_arc")
     _, jacobians = arc_tools
     jacobians(plan)  # the fixture's shapes: the compiled program is reused
     cfg = StudyConfig()
-    analyse_arc(J, cfg)
+    budget_arc(J, cfg, analyse_arc(J, cfg))
     params = {**plan.dynamics.default_params(), "srp_scale": jnp.asarray(plan.srp_scale)}
     sp.propagate_arc(plan.dynamics, plan.y0, jnp.asarray(plan.t0), jnp.asarray(plan.t1),
                      cfg.solver_options, params)
@@ -332,7 +333,7 @@ def test_study_programs_hold_no_host_callback(study_arc, arc_tools, monkeypatch)
     counts = {name: _callbacks(fn.lower(*args)) for name, (fn, args) in captured.items()}
     counts["sweep"] = _callbacks(sensitivity._sweep.lower(model, jnp.ones(2), jnp.ones(2)))
     assert counts == {"solution": 0, "tracking_rows": 0, "event_rows": 0, "analysis": 0,
-                      "propagation": 0, "sweep": 0}
+                      "budget": 0, "propagation": 0, "sweep": 0}
 
 
 @pytest.mark.slow

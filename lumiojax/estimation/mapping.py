@@ -153,6 +153,22 @@ def arc_average(
 
     (…, k) averages.
     """
+    if not any(isinstance(a, jax.core.Tracer) for a in (sigma, ts)):
+        # Concrete arrays (tables, reports): numpy on the host, no program compiled for each
+        # grid size; the bad grid raised here.
+        sigma = np.asarray(sigma, dtype=float)
+        if ts is None:
+            return sigma.mean(axis=-2)
+        ts = np.asarray(ts, dtype=float)
+        if ts.shape != sigma.shape[-2:-1]:
+            raise ValueError(f"ts has shape {ts.shape}; expected ({sigma.shape[-2]},)")
+        if ts.size < 2 or np.any(np.diff(ts) <= 0):
+            raise checks.InputError(BAD_GRID)
+        dt = np.diff(ts)
+        w = np.zeros_like(ts)
+        w[:-1] += 0.5 * dt
+        w[1:] += 0.5 * dt
+        return np.einsum("g,...gk->...k", w / (ts[-1] - ts[0]), sigma)
     sigma = jnp.asarray(sigma, dtype=float)
     if ts is None:
         return sigma.mean(axis=-2)
@@ -170,14 +186,18 @@ def columns_for(phi: Float[Array, "grid 6 p"], phi_names: Sequence[str],
                 names: Sequence[str]) -> Float[Array, "grid 6 n"]:
     """Columns of `phi` re-ordered to `names`; a name absent from `phi_names` gets a zero column
     (a parameter that does not enter the dynamics: a star, a station, a media bias)."""
-    phi = jnp.asarray(phi, dtype=float)
+    # Concrete arrays (the host set-up of every study stage) are gathered by numpy: the same
+    # numbers, and no program compiled for each arc's column count (a cold quick study paid
+    # 21 of them per cycle).
+    xp = jnp if isinstance(phi, jax.core.Tracer) else np
+    phi = xp.asarray(phi, dtype=float)
     if phi.ndim != 3 or phi.shape[1] != 6 or phi.shape[2] != len(phi_names):
         raise ValueError(
             f"phi has shape {phi.shape}; expected (grid, 6, {len(phi_names)}) for its names"
         )
     pos = {n: j for j, n in enumerate(phi_names)}
     idx = np.array([pos.get(n, len(phi_names)) for n in names], dtype=int)
-    ext = jnp.concatenate([phi, jnp.zeros(phi.shape[:2] + (1,))], axis=2)
+    ext = xp.concatenate([phi, xp.zeros(phi.shape[:2] + (1,))], axis=2)
     return ext[:, :, idx]
 
 
@@ -345,7 +365,7 @@ def covariance_analysis(
     ref = jnp.asarray(ref_states, dtype=float)
     if ref.shape != (ts.shape[0], 6):
         raise ValueError(f"ref_states has shape {ref.shape}; expected ({ts.shape[0]}, 6)")
-    phi_s = columns_for(phi, phi_names, ps.names_of(si))
+    phi_s = jnp.asarray(columns_for(phi, phi_names, ps.names_of(si)))
     phi_c = np.asarray(columns_for(phi, phi_names, ps.names_of(ci)))
     # Consider parameters without state partials (stars, stations, media, EOP) reach the state
     # through the sensitivity alone: mapping only the others is exact and much cheaper.
@@ -441,15 +461,31 @@ class ConsiderBudget(eqx.Module):
         return out
 
 
-@jax.jit
-def _budget_terms(P, S, phi_s, phi_c, G):
+@stage("estimation.consider_budget")
+@prechecked
+def _budget(P, S, phi_s, phi_c, G, ref, ts):
+    # The whole budget in one program (its shapes change from arc to arc: one compilation per
+    # arc, not one per operation). Traced without checks (`compiled.prechecked`): the grid
+    # and the RTN frames were checked on the host by `covariance_analysis`, which made `ts`.
+    M = jax.vmap(rtn_matrix)(ref[:, :3], ref[:, 3:])
+    phi_s = M @ phi_s[:, :3]  # (grid, 3, ns)
+    phi_c = M @ phi_c[:, :3]  # (grid, 3, nc)
+
     # Per scenario: formal position variances and each group's (grid, 3) variances.
     def one(P, S):
         formal = jnp.einsum("gin,nm,gim->gi", phi_s, P, phi_s)
         A = jnp.einsum("gin,nk->gik", phi_s, S) + phi_c  # (grid, 3, nc)
         return formal, jnp.einsum("gik,hk->hgi", A * A, G)  # (G, grid, 3)
 
-    return jax.vmap(one)(P, S)
+    formal, var = jax.vmap(one)(P, S)
+    total = formal + var.sum(axis=1)
+    sig = jnp.sqrt(jnp.maximum(total, 0.0))
+    safe = jnp.where(total > 0, total, 1.0)
+    parts = jnp.concatenate([formal[:, None], var], axis=1)  # (k, G+1, grid, 3)
+    share = arc_average(jnp.where(total[:, None] > 0, sig[:, None] * parts / safe[:, None], 0.0),
+                        ts)
+    rss = arc_average(jnp.sqrt(jnp.maximum(parts, 0.0)), ts)
+    return formal, var, sig, share, rss
 
 
 def consider_budget(
@@ -485,18 +521,18 @@ def consider_budget(
     G = np.zeros((len(groups), len(labels)))
     for j, g in enumerate(labels):
         G[groups.index(g), j] = s2[j]
-    ref = jnp.asarray(ref_states, dtype=float)
-    M = jax.vmap(rtn_matrix)(ref[:, :3], ref[:, 3:])
-    phi_s = M @ columns_for(phi, phi_names, result.names)[:, :3]  # (grid, 3, ns)
-    phi_c = M @ columns_for(phi, phi_names, result.consider_names)[:, :3]  # (grid, 3, nc)
-
-    formal, var = _budget_terms(result.covariance, result.sensitivity, phi_s, phi_c,
-                                jnp.asarray(G))
-    total = formal + var.sum(axis=1)
-    sig = jnp.sqrt(jnp.maximum(total, 0.0))
-    safe = jnp.where(total > 0, total, 1.0)
-    parts = jnp.concatenate([formal[:, None], var], axis=1)  # (k, G+1, grid, 3)
-    share = arc_average(jnp.where(total[:, None] > 0, sig[:, None] * parts / safe[:, None], 0.0),
-                        result.ts)
-    rss = arc_average(jnp.sqrt(jnp.maximum(parts, 0.0)), result.ts)
+    ref = np.asarray(ref_states, dtype=float)
+    ts = np.asarray(result.ts, dtype=float)
+    if ref.shape != (ts.size, 6):
+        raise ValueError(f"ref_states has shape {ref.shape}; expected ({ts.size}, 6) for the "
+                         "result's grid")
+    # The checks `_budget` leaves out, on the host (as `covariance_analysis` made them).
+    if ts.size < 2 or np.any(np.diff(ts) <= 0):
+        raise checks.InputError(BAD_GRID)
+    check_rtn_states(ref)
+    formal, var, sig, share, rss = _budget(
+        result.covariance, result.sensitivity,
+        jnp.asarray(columns_for(phi, phi_names, result.names)),
+        jnp.asarray(columns_for(phi, phi_names, result.consider_names)), jnp.asarray(G),
+        jnp.asarray(ref), jnp.asarray(ts))
     return ConsiderBudget(result.scenarios, groups, result.ts, formal, var, sig, share, rss)

@@ -17,7 +17,7 @@ from jaxtyping import Array, Float
 
 from .. import checks
 from ..compiled import prechecked, stage
-from ..frames import rtn_matrix
+from ..frames import check_rtn_states, rtn_matrix
 from ..parallel import sharded_map
 from .batch import batch_covariance, limb_timing_sigma
 from .jacobians import WITH_OCCULTATIONS, Jacobians
@@ -258,8 +258,9 @@ class ArcSensitivity(eqx.Module):
         g = np.arange(0, n_grid, self.grid_stride)
         if g[-1] != n_grid - 1:
             g = np.append(g, n_grid - 1)  # keep the arc's end point
-        ref = jnp.asarray(np.asarray(j.grid_states, dtype=float)[g])
-        M = np.asarray(jax.vmap(rtn_matrix)(ref[:, :3], ref[:, 3:]))
+        ref = np.asarray(j.grid_states, dtype=float)[g]
+        check_rtn_states(ref)  # the check `_rtn_frames` leaves out
+        M = np.asarray(_rtn_frames(jnp.asarray(ref)))
         # Only consider parameters the dynamics sees (the GMs) have state partials; the others
         # (stars, stations, media, EOP) reach the state through the sensitivity alone, so their
         # zero columns are dropped from the mapping (exact, and most of its cost).
@@ -462,6 +463,14 @@ class ArcSensitivity(eqx.Module):
             C = jnp.einsum("gin,nk->gik", self.phi_s, S[:, mc])
             var = var + jnp.einsum("gik,k->gi", (2.0 * C + self.phi_c) * self.phi_c, s2)
         return arc_average(jnp.sqrt(jnp.maximum(var, 0.0)), self.ts)
+
+
+@jax.jit
+@prechecked
+def _rtn_frames(states):
+    # `frames.rtn_matrix` of every (grid, 6) state in one program (one per grid size, not one
+    # per operation); the states are checked on the host (`frames.check_rtn_states`).
+    return jax.vmap(rtn_matrix)(states[:, :3], states[:, 3:])
 
 
 @stage("estimation.sweep")

@@ -266,10 +266,15 @@ class Catalog(eqx.Module):
             )
         if idx.size == 0:
             raise ValueError("the selection is empty: no star satisfies the mask")
-        return Catalog(
-            **{k: getattr(self, k)[jnp.asarray(idx)] for k in self._ARRAYS},
-            rejected=self.rejected,
-        )
+        # Gathered on the host (the same numbers; no program compiled per selection size)
+        # unless the catalogue is traced.
+        def take(a):
+            if isinstance(a, jax.core.Tracer):
+                return a[jnp.asarray(idx)]
+            return jnp.asarray(np.asarray(a)[idx])
+
+        return Catalog(**{k: take(getattr(self, k)) for k in self._ARRAYS},
+                       rejected=self.rejected)
 
     def index(self, hip: ArrayLike) -> np.ndarray:
         """Positions in this catalogue of the stars with the given HIP numbers (host-side).
