@@ -5,8 +5,9 @@ Run:  python benchmarks/bench_study.py [--full] [--cycles N ...] [--out DIR] [--
 Runs `lumiojax.study.run_study` (the quick setting by default: all 22 cycles planned, three
 analysed; ``--full``: all analysed) on the packaged reference and prints the wall time of each
 stage — reference (load), plans (propagation, tracking schedule, occultation search, camera
-rules), Jacobians (three jacfwd programs, compiled in a thread beside the plans), filter
-(covariance analysis of both scenarios), consider budget and media variants, localisation, sweeps
+rules, and the rest: each cycle's exact initial state), Jacobians (three jacfwd programs,
+compiled in a thread beside the plans), filter (covariance analysis of both scenarios),
+consider budget and media variants, localisation, sweeps
 (Tables 4 and 5 for four modelling options), the rest (figures, files) — with JAX compilation
 inside the first cycle of each stage. The baseline, measured in the same run once everything is
 compiled: one propagation of a science cycle in the full force model (20×20 Earth and Moon,
@@ -82,6 +83,8 @@ def main(argv=None):
         ("plans: tracking schedule", t["plan_schedule_s"]),
         ("plans: occultation search", t["plan_events_s"]),
         ("plans: camera rules", t["plan_visibility_s"]),
+        ("plans: exact states, the rest", t["plans_s"] - sum(
+            t[f"plan_{k}_s"] for k in ("propagation", "schedule", "events", "visibility"))),
         ("Jacobian compile: wait after plans", t.get("jacobian_compile_wait_s", 0.0)),
         ("Jacobians (compiled beside the plans)", float(np.sum(pc["jacobians_s"]))),
         ("filter (covariance, 2 scenarios)", float(np.sum(pc["covariance_s"]))),
