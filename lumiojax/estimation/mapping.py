@@ -153,33 +153,23 @@ def arc_average(
 
     (…, k) averages.
     """
-    if not any(isinstance(a, jax.core.Tracer) for a in (sigma, ts)):
-        # Concrete arrays (tables, reports): numpy on the host, no program compiled for each
-        # grid size; the bad grid raised here.
-        sigma = np.asarray(sigma, dtype=float)
-        if ts is None:
-            return sigma.mean(axis=-2)
-        ts = np.asarray(ts, dtype=float)
-        if ts.shape != sigma.shape[-2:-1]:
-            raise ValueError(f"ts has shape {ts.shape}; expected ({sigma.shape[-2]},)")
-        if ts.size < 2 or np.any(np.diff(ts) <= 0):
-            raise checks.InputError(BAD_GRID)
-        dt = np.diff(ts)
-        w = np.zeros_like(ts)
-        w[:-1] += 0.5 * dt
-        w[1:] += 0.5 * dt
-        return np.einsum("g,...gk->...k", w / (ts[-1] - ts[0]), sigma)
-    sigma = jnp.asarray(sigma, dtype=float)
+    # Concrete arrays (tables, reports) in numpy on the host, the bad grid raised there: no
+    # program compiled for each grid size. Traced ones in jnp, the check inside the program.
+    xp = jnp if any(isinstance(a, jax.core.Tracer) for a in (sigma, ts)) else np
+    sigma = xp.asarray(sigma, dtype=float)
     if ts is None:
         return sigma.mean(axis=-2)
-    ts = jnp.asarray(ts, dtype=float)
+    ts = xp.asarray(ts, dtype=float)
     if ts.shape != sigma.shape[-2:-1]:
         raise ValueError(f"ts has shape {ts.shape}; expected ({sigma.shape[-2]},)")
-    ts = checks.error_if(ts, jnp.any(jnp.diff(ts) <= 0) | (ts.size < 2), BAD_GRID)
-    w = jnp.zeros_like(ts)
-    dt = jnp.diff(ts)
-    w = w.at[:-1].add(0.5 * dt).at[1:].add(0.5 * dt) / (ts[-1] - ts[0])
-    return jnp.einsum("g,...gk->...k", w, sigma)
+    if xp is np:
+        if ts.size < 2 or np.any(np.diff(ts) <= 0):
+            raise checks.InputError(BAD_GRID)
+    else:
+        ts = checks.error_if(ts, jnp.any(jnp.diff(ts) <= 0) | (ts.size < 2), BAD_GRID)
+    half, zero = 0.5 * xp.diff(ts), xp.zeros(1)
+    w = (xp.concatenate([half, zero]) + xp.concatenate([zero, half])) / (ts[-1] - ts[0])
+    return xp.einsum("g,...gk->...k", w, sigma)
 
 
 def columns_for(phi: Float[Array, "grid 6 p"], phi_names: Sequence[str],
