@@ -306,6 +306,15 @@ def test_covariance_analysis_end_to_end():
     assert "moon_radius" in res_r.names
     with pytest.raises(ValueError, match="dEdt"):
         est.covariance_analysis(H, names, ps, sig, scen, phi, pnames, ts, ref, occultation=occ)
+    # The budget's own host checks: its states must be the result's grid, and RTN-defined.
+    from lumiojax.estimation.mapping import consider_budget
+
+    with pytest.raises(ValueError, match=r"ref_states has shape \(11, 6\); expected \(12, 6\)"):
+        consider_budget(res, ps, phi, pnames, ref[:-1])
+    radial = ref.copy()
+    radial[3, 3:] = radial[3, :3]  # velocity along the position: no orbit normal
+    with pytest.raises(ValueError, match="RTN"):
+        consider_budget(res, ps, phi, pnames, radial)
 
 
 # -- parameter sets ----------------------------------------------------------------------------

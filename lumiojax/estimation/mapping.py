@@ -138,6 +138,12 @@ def rtn_sigma(P_rtn: Float[Array, "... 6 6"]) -> Float[Array, "... 6"]:
 BAD_GRID = "arc_average needs at least two strictly increasing epochs"
 
 
+def _check_grid(ts: np.ndarray) -> None:
+    """`BAD_GRID` raised on the host unless `ts` holds two or more increasing epochs."""
+    if ts.size < 2 or np.any(np.diff(ts) <= 0):
+        raise checks.InputError(BAD_GRID)
+
+
 def arc_average(
     sigma: Float[Array, "... grid k"], ts: Float[ArrayLike, " grid"] | None = None
 ) -> Float[Array, "... k"]:
@@ -163,8 +169,7 @@ def arc_average(
     if ts.shape != sigma.shape[-2:-1]:
         raise ValueError(f"ts has shape {ts.shape}; expected ({sigma.shape[-2]},)")
     if xp is np:
-        if ts.size < 2 or np.any(np.diff(ts) <= 0):
-            raise checks.InputError(BAD_GRID)
+        _check_grid(ts)
     else:
         ts = checks.error_if(ts, jnp.any(jnp.diff(ts) <= 0) | (ts.size < 2), BAD_GRID)
     half, zero = 0.5 * xp.diff(ts), xp.zeros(1)
@@ -368,9 +373,7 @@ def covariance_analysis(
     # any scenario, the solve-for and consider columns, the grid.
     check_rows(H, sigma_obs, np.any(np.asarray(masks) > 0, axis=0), apriori,
                np.concatenate([np.asarray(si, dtype=int), np.asarray(ci, dtype=int)]))
-    tn = np.asarray(ts)
-    if tn.size < 2 or np.any(np.diff(tn) <= 0):
-        raise checks.InputError(BAD_GRID)
+    _check_grid(np.asarray(ts))
     check_rtn_states(ref)
 
     out = _analysis(masks, H, sigma_obs, apriori, phi_s, phi_c, ref, ts,
@@ -456,7 +459,7 @@ class ConsiderBudget(eqx.Module):
 def _budget(P, S, phi_s, phi_c, G, ref, ts):
     # The whole budget in one program (its shapes change from arc to arc: one compilation per
     # arc, not one per operation). Traced without checks (`compiled.prechecked`): the grid
-    # and the RTN frames were checked on the host by `covariance_analysis`, which made `ts`.
+    # and the RTN frames are checked on the host by `consider_budget`.
     M = jax.vmap(rtn_matrix)(ref[:, :3], ref[:, 3:])
     phi_s = M @ phi_s[:, :3]  # (grid, 3, ns)
     phi_c = M @ phi_c[:, :3]  # (grid, 3, nc)
@@ -516,9 +519,8 @@ def consider_budget(
     if ref.shape != (ts.size, 6):
         raise ValueError(f"ref_states has shape {ref.shape}; expected ({ts.size}, 6) for the "
                          "result's grid")
-    # The checks `_budget` leaves out, on the host (as `covariance_analysis` made them).
-    if ts.size < 2 or np.any(np.diff(ts) <= 0):
-        raise checks.InputError(BAD_GRID)
+    # The checks `_budget` leaves out, on the host.
+    _check_grid(ts)
     check_rtn_states(ref)
     formal, var, sig, share, rss = _budget(
         result.covariance, result.sensitivity,
